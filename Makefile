@@ -1,0 +1,46 @@
+# softsense: `make demo` runs the main job, `make test` the whole test suite.
+# Both create the virtual environment on first use and reinstall when pyproject.toml changes.
+
+VENV ?= .venv
+PYTHON ?= python3
+PY := $(VENV)/bin/python
+# The CPU build of PyTorch. Installed first so the plain `torch` requirement of the package
+# does not pull a multi-GB CUDA build; override (e.g. TORCH_SPEC=torch) on a GPU machine.
+TORCH_SPEC ?= torch==2.13.0
+
+.PHONY: demo test lint format bench clean
+
+$(VENV)/.base: 
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)"
+	touch $@
+
+$(VENV)/.installed: pyproject.toml $(VENV)/.base
+	$(PY) -m pip install -q -e .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml $(VENV)/.base
+	$(PY) -m pip install -q -e ".[test]"
+	touch $@
+
+demo: $(VENV)/.installed
+	$(VENV)/bin/softsense demo --out demo-output
+
+test: $(VENV)/.installed-test
+	$(VENV)/bin/ruff check src tests benchmarks examples
+	$(VENV)/bin/ruff format --check src tests benchmarks examples
+	$(PY) -m pytest
+
+lint: $(VENV)/.installed-test
+	$(VENV)/bin/ruff check src tests benchmarks examples
+
+format: $(VENV)/.installed-test
+	$(VENV)/bin/ruff format src tests benchmarks examples
+	$(VENV)/bin/ruff check --fix src tests benchmarks examples
+
+bench: $(VENV)/.installed-test
+	$(VENV)/bin/softsense bench sim --json
+
+clean:
+	rm -rf $(VENV) demo-output .pytest_cache

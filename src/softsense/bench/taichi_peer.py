@@ -36,6 +36,8 @@ _POLAR_ITERS = 6
 # Floor under |v_t|^2 before the square root in the ground friction (keeps the adjoint of the
 # square root finite when v_t = 0; such nodes always take the "stick" branch anyway).
 _TINY_VT2 = 1e-30
+# Floor under the node mass in the (discarded) division on empty grid nodes (kg).
+_TINY_MASS = 1e-37
 # Sentinel of the "no out-of-domain particle seen" error code.
 _NO_ERROR = np.iinfo(np.int64).max
 
@@ -122,6 +124,8 @@ def _sim_class() -> type:
             self.act_strength = float(scene["actuation_strength"])
             gravity = np.asarray(scene["gravity"], dtype=np.float64).reshape(dim)
             self.gravity = ti.Vector([float(g) for g in gravity], dt=ti.f32)
+            # Keeps the tangential (non-vertical) velocity components at the ground.
+            self.tangent_mask = ti.Vector([0.0 if k == 1 else 1.0 for k in range(dim)], dt=ti.f32)
 
             f32 = ti.f32
             shape_s = (n_slots, n)
@@ -180,15 +184,15 @@ def _sim_class() -> type:
         @ti.kernel
         def clear_grid(self):
             """Zero the grid accumulators (and their adjoints, used by the checkpointed grad)."""
-            for I in ti.grouped(self.grid_m):
-                self.grid_mv[I] = ti.Vector.zero(ti.f32, self.dim)
-                self.grid_m[I] = 0.0
-                self.grid_lock[I] = 0.0
+            for gi in ti.grouped(self.grid_m):
+                self.grid_mv[gi] = ti.Vector.zero(ti.f32, self.dim)
+                self.grid_m[gi] = 0.0
+                self.grid_lock[gi] = 0.0
             if ti.static(self.needs_grad):
-                for I in ti.grouped(self.grid_m):
-                    self.grid_mv.grad[I] = ti.Vector.zero(ti.f32, self.dim)
-                    self.grid_m.grad[I] = 0.0
-                    self.grid_v.grad[I] = ti.Vector.zero(ti.f32, self.dim)
+                for gi in ti.grouped(self.grid_m):
+                    self.grid_mv.grad[gi] = ti.Vector.zero(ti.f32, self.dim)
+                    self.grid_m.grad[gi] = 0.0
+                    self.grid_v.grad[gi] = ti.Vector.zero(ti.f32, self.dim)
 
         @ti.func
         def stencil(self, xp):
@@ -276,40 +280,44 @@ def _sim_class() -> type:
 
         @ti.kernel
         def grid_op(self):
-            """Grid update: momentum -> velocity + gravity, locks, walls, ground friction."""
+            """Grid update: momentum -> velocity + gravity, locks, walls, ground friction.
+
+            Written with ``ti.select`` instead of mutating a local vector inside branches, which
+            keeps the reverse-mode kernel simple (no loads of not-yet-stored locals).
+            """
             dim = ti.static(self.dim)
             dt = ti.static(self.dt)
             res = ti.static(self.res)
             bound = ti.static(self.bound)
             mu_f = ti.static(self.mu_f)
-            for I in ti.grouped(self.grid_m):
-                m = self.grid_m[I]
-                vi = ti.Vector.zero(ti.f32, dim)
-                if m > 0.0:
-                    vi = self.grid_mv[I] / m + dt * self.gravity
-                if self.grid_lock[I] > 0.0:
-                    vi = ti.Vector.zero(ti.f32, dim)
+            for gi in ti.grouped(self.grid_m):
+                zero = ti.Vector.zero(ti.f32, dim)
+                m = self.grid_m[gi]
+                # v = mv / m + dt g on nodes with mass; 0 on empty or locked nodes. The max()
+                # only guards the untaken division on empty nodes.
+                free = m > 0.0 and self.grid_lock[gi] <= 0.0
+                v_mass = self.grid_mv[gi] / ti.max(m, _TINY_MASS) + dt * self.gravity
+                v_node = ti.select(free, v_mass, zero)
                 # Frictionless walls: no outward velocity within `bound` nodes of each face.
-                for d in ti.static(range(dim)):
-                    if I[d] < bound and vi[d] < 0.0:
-                        vi[d] = 0.0
-                    if I[d] >= res - bound and vi[d] > 0.0:
-                        vi[d] = 0.0
+                v_wall = ti.Vector(
+                    [
+                        ti.select(
+                            (gi[d] < bound and v_node[d] < 0.0)
+                            or (gi[d] >= res - bound and v_node[d] > 0.0),
+                            0.0,
+                            v_node[d],
+                        )
+                        for d in ti.static(range(dim))
+                    ]
+                )
                 # Ground plane y = ground_height (axis 1 up) with Coulomb friction.
-                y = ti.cast(I[1], ti.f32) * self.dx
-                vn = vi[1]
-                if y < self.ground_height and vn < 0.0:
-                    vt = vi
-                    vt[1] = 0.0
-                    vt_norm = ti.sqrt(ti.max(vt.dot(vt), _TINY_VT2))
-                    if ti.static(self.sticky):
-                        vi = ti.Vector.zero(ti.f32, dim)
-                    else:
-                        if vt_norm <= -mu_f * vn:
-                            vi = ti.Vector.zero(ti.f32, dim)
-                        else:
-                            vi = vt * (1.0 + mu_f * vn / vt_norm)
-                self.grid_v[I] = vi
+                vn = v_wall[1]
+                below = ti.cast(gi[1], ti.f32) * self.dx < self.ground_height and vn < 0.0
+                vt = v_wall * self.tangent_mask
+                vt_norm = ti.sqrt(ti.max(vt.dot(vt), _TINY_VT2))
+                stick = ti.static(self.sticky) or vt_norm <= -mu_f * vn
+                v_ground = ti.select(stick, zero, vt * (1.0 + mu_f * vn / vt_norm))
+                self.grid_v[gi] = ti.select(below, v_ground, v_wall)
 
         @ti.kernel
         def g2p(self, src: ti.i32, dst: ti.i32):

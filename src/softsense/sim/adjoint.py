@@ -150,7 +150,9 @@ class CheckpointedRollout:
         need = self._k + 1
         if len(self._seg_states) != need:
             self._seg_states = [empty_state_like(like, requires_grad=True) for _ in range(need)]
-            self._seg_grids = [Grid.allocate(self.model, requires_grad=True) for _ in range(need - 1)]
+            self._seg_grids = [
+                Grid.allocate(self.model, requires_grad=True) for _ in range(need - 1)
+            ]
 
     def backward(self, adjoints: Mapping[int, Mapping[str, np.ndarray]]) -> Gradients:
         """Gradients given the adjoints ``dL/d state_t`` of the observed states.
@@ -187,8 +189,9 @@ class CheckpointedRollout:
             tape = wp.Tape()
             with tape:
                 for j in range(length):
-                    launch_step(model, states[j], Control(act[s0 + j]), states[j + 1],
-                                self._seg_grids[j])
+                    launch_step(
+                        model, states[j], Control(act[s0 + j]), states[j + 1], self._seg_grids[j]
+                    )
             for g in self._seg_grids[:length]:
                 check_errors(g.err, self._step_offset + s0, model.num_particles)
             if carry is not None:

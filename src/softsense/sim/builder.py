@@ -193,8 +193,11 @@ class ModelBuilder:
         scene = np.repeat(np.arange(num_scenes, dtype=np.int32), n)
 
         def arr(a, dtype):
-            return wp.array(rep(a).astype(npdt) if dtype is None else rep(a), dtype=dtype or scalar,
-                            device=device)
+            return wp.array(
+                rep(a).astype(npdt) if dtype is None else rep(a),
+                dtype=dtype or scalar,
+                device=device,
+            )
 
         vt = vec_type(self.dim, scalar)
         model = Model(
@@ -223,7 +226,11 @@ class ModelBuilder:
             meta={"particles_per_scene": n},
         )
         state = make_state(
-            self.dim, scalar, rep(p["x"]), rep(p["v"]), device=device,
+            self.dim,
+            scalar,
+            rep(p["x"]),
+            rep(p["v"]),
+            device=device,
             requires_grad=requires_grad,
         )
         return model, state
@@ -247,7 +254,7 @@ def validate_particles(p: dict[str, np.ndarray], dim: int) -> None:
         idx = np.nonzero(mask)[0]
         if len(idx):
             raise ValueError(
-                f"{name} of particle {idx[0]} is {p[name][idx[0]]!r}; allowed range: {allowed}"
+                f"{name} of particle {idx[0]} is {p[name][idx[0]].item()!r}; allowed range: {allowed}"
             )
 
     for key in ("x", "v", "mass", "vol", "E", "nu", "fiber"):

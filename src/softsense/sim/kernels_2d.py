@@ -6,7 +6,6 @@ Warp can generate their adjoints: no array is both read and written in one launc
 branch depends only on inputs.
 """
 
-
 import functools
 from types import SimpleNamespace
 
@@ -43,7 +42,9 @@ def kernels_2d(scalar) -> SimpleNamespace:
             c = a / r
             s = b / r
             R = mat(c, -s, s, c)
-            tau = scalar(2.0) * mu * (Fn - R) * wp.transpose(Fn) + la * (J - scalar(1.0)) * J * ident
+            tau = (
+                scalar(2.0) * mu * (Fn - R) * wp.transpose(Fn) + la * (J - scalar(1.0)) * J * ident
+            )
         else:
             tau = mu * (Fn * wp.transpose(Fn) - ident) + la * wp.log(J) * ident
         f = Fn * fiber
@@ -88,7 +89,10 @@ def kernels_2d(scalar) -> SimpleNamespace:
         p = wp.tid()
         inv_dx = scalar(1.0) / dx
         xp = x[p] * inv_dx
-        if not (wp.isfinite(xp[0]) and wp.isfinite(xp[1])):
+        # NaN/inf anywhere in the particle's state poisons this sum of squares (a cheap finiteness check
+        # that names the particle where the problem starts, before it spreads over the grid).
+        vsum = wp.dot(v[p], v[p]) + wp.ddot(C[p], C[p]) + wp.ddot(F[p], F[p])
+        if not (wp.isfinite(xp[0]) and wp.isfinite(xp[1]) and wp.isfinite(vsum)):
             wp.atomic_min(err, 1, err_offset + p)
             F_out[p] = F[p]
             return
@@ -229,7 +233,16 @@ def kernels_2d(scalar) -> SimpleNamespace:
             C_out[p] = mat()
             return
         xn = x[p] + dt * new_v
-        s = xn[0] + xn[1] + new_v[0] + new_v[1] + new_C[0, 0] + new_C[0, 1] + new_C[1, 0] + new_C[1, 1]
+        s = (
+            xn[0]
+            + xn[1]
+            + new_v[0]
+            + new_v[1]
+            + new_C[0, 0]
+            + new_C[0, 1]
+            + new_C[1, 0]
+            + new_C[1, 1]
+        )
         if not wp.isfinite(s):
             wp.atomic_min(err, 1, err_offset + p)
         x_out[p] = xn

@@ -7,7 +7,6 @@ repeated singular values, which is exactly the rest state (F = I), whereas the u
 iteration is smooth and converges quadratically for the stretches soft robots see.
 """
 
-
 import functools
 from types import SimpleNamespace
 
@@ -44,7 +43,9 @@ def kernels_3d(scalar) -> SimpleNamespace:
         tau = mat()
         if material == 0:
             R = polar_rotation(Fn)
-            tau = scalar(2.0) * mu * (Fn - R) * wp.transpose(Fn) + la * (J - scalar(1.0)) * J * ident
+            tau = (
+                scalar(2.0) * mu * (Fn - R) * wp.transpose(Fn) + la * (J - scalar(1.0)) * J * ident
+            )
         else:
             tau = mu * (Fn * wp.transpose(Fn) - ident) + la * wp.log(J) * ident
         f = Fn * fiber
@@ -89,7 +90,12 @@ def kernels_3d(scalar) -> SimpleNamespace:
         p = wp.tid()
         inv_dx = scalar(1.0) / dx
         xp = x[p] * inv_dx
-        if not (wp.isfinite(xp[0]) and wp.isfinite(xp[1]) and wp.isfinite(xp[2])):
+        # NaN/inf anywhere in the particle's state poisons this sum of squares (a cheap finiteness check
+        # that names the particle where the problem starts, before it spreads over the grid).
+        vsum = wp.dot(v[p], v[p]) + wp.ddot(C[p], C[p]) + wp.ddot(F[p], F[p])
+        if not (
+            wp.isfinite(xp[0]) and wp.isfinite(xp[1]) and wp.isfinite(xp[2]) and wp.isfinite(vsum)
+        ):
             wp.atomic_min(err, 1, err_offset + p)
             F_out[p] = F[p]
             return

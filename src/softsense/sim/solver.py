@@ -88,10 +88,25 @@ def launch_step(
         k.p2g,
         dim=n,
         inputs=[
-            state_in.x, state_in.v, state_in.C, state_in.F,
-            model.mass, model.vol, model.E, model.nu, model.material, model.group,
-            model.fiber, model.fixed, model.scene, control.actuation,
-            s(model.actuation_strength), model.res, s(model.dx), s(model.dt), err_offset,
+            state_in.x,
+            state_in.v,
+            state_in.C,
+            state_in.F,
+            model.mass,
+            model.vol,
+            model.E,
+            model.nu,
+            model.material,
+            model.group,
+            model.fiber,
+            model.fixed,
+            model.scene,
+            control.actuation,
+            s(model.actuation_strength),
+            model.res,
+            s(model.dx),
+            s(model.dt),
+            err_offset,
         ],
         outputs=[state_out.F, grid.mv, grid.m, grid.lock, grid.err],
         device=dev,
@@ -100,9 +115,17 @@ def launch_step(
         k.grid_update,
         dim=nodes,
         inputs=[
-            grid.mv, grid.m, grid.lock, model.res, s(model.dx), s(model.dt),
-            model.gravity_vec(), model.bound, s(model.ground_height),
-            s(0.0 if model.sticky else model.friction), int(model.sticky),
+            grid.mv,
+            grid.m,
+            grid.lock,
+            model.res,
+            s(model.dx),
+            s(model.dt),
+            model.gravity_vec(),
+            model.bound,
+            s(model.ground_height),
+            s(0.0 if model.sticky else model.friction),
+            int(model.sticky),
         ],
         outputs=[grid.v],
         device=dev,
@@ -110,8 +133,16 @@ def launch_step(
     wp.launch(
         k.g2p,
         dim=n,
-        inputs=[state_in.x, grid.v, model.fixed, model.scene, model.res, s(model.dx),
-                s(model.dt), err_offset],
+        inputs=[
+            state_in.x,
+            grid.v,
+            model.fixed,
+            model.scene,
+            model.res,
+            s(model.dx),
+            s(model.dt),
+            err_offset,
+        ],
         outputs=[state_out.x, state_out.v, state_out.C, grid.err],
         device=dev,
     )
@@ -138,12 +169,14 @@ def check_errors(err: wp.array, first_step: int, num_particles: int) -> None:
         raise NonFiniteStateError(
             f"non-finite position/velocity of particle {particle} at step {step}: the "
             "simulation blew up (try a smaller dt, softer material or weaker actuation)",
-            step, particle,
+            step,
+            particle,
         )
     raise ParticleOutOfDomainError(
         f"particle {particle} left the simulation domain at step {step} (its stencil reached "
         "the grid edge); enlarge the domain, raise the walls (bound) or slow the body down",
-        step, particle,
+        step,
+        particle,
     )
 
 

@@ -94,9 +94,7 @@ def make_state(
 def empty_state_like(state: State, requires_grad: bool | None = None) -> State:
     """A zero-filled state with the same shapes, dtypes and device as ``state``."""
     rg = state.x.requires_grad if requires_grad is None else requires_grad
-    return State(
-        *(wp.zeros_like(a, requires_grad=rg) for a in state.arrays()), step=state.step
-    )
+    return State(*(wp.zeros_like(a, requires_grad=rg) for a in state.arrays()), step=state.step)
 
 
 @dataclass

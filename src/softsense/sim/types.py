@@ -14,9 +14,7 @@ def scalar_type(precision: str):
     try:
         return SCALARS[precision]
     except KeyError:
-        raise ValueError(
-            f"precision must be one of {sorted(SCALARS)}, got {precision!r}"
-        ) from None
+        raise ValueError(f"precision must be one of {sorted(SCALARS)}, got {precision!r}") from None
 
 
 def vec_type(dim: int, scalar):

@@ -1,0 +1,187 @@
+"""Physics checks: conservation laws, closed forms and contact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from softsense.sim import Control, Grid, ModelBuilder, as_actuation, rollout, step, zero_actuation
+from softsense.sim.state import empty_state_like
+
+from .conftest import block_scene
+
+NO_GRAVITY = {2: (0.0, 0.0), 3: (0.0, 0.0, 0.0)}
+
+
+def test_grid_mass_equals_particle_mass(dim):
+    model, state = block_scene(dim)
+    grid = Grid.allocate(model)
+    out = empty_state_like(state)
+    step(model, state, Control(zero_actuation(model)), out, grid)
+    total = model.mass.numpy().sum()
+    assert grid.m.numpy().sum() == pytest.approx(total, rel=1e-12)
+
+
+def _momentum(model, state):
+    return (model.mass.numpy()[:, None] * state.v.numpy()).sum(axis=0)
+
+
+def test_linear_momentum_conserved(dim):
+    """No gravity, no wall contact: P2G/G2P and internal (elastic + active) forces conserve
+    total momentum up to round-off."""
+    model, state = block_scene(dim, res=32, gravity=NO_GRAVITY[dim])
+    rng = np.random.default_rng(1)
+    v0 = rng.normal(scale=0.05, size=(model.num_particles, dim)) + 0.3
+    state.v.assign(v0)
+    p0 = _momentum(model, state)
+    t = np.arange(200)[:, None]
+    act = as_actuation(model, np.concatenate([np.sin(0.1 * t), np.cos(0.1 * t)], axis=1))
+    final = rollout(model, state, act)
+    p1 = _momentum(model, final)
+    assert np.linalg.norm(p1 - p0) <= 1e-5 * np.linalg.norm(p0)
+
+
+def _angular_momentum_2d(model, state, D):
+    """APIC angular momentum: sum m (x cross v) + m D (C10 - C01), D = dx^2/4 (quadratic)."""
+    m = model.mass.numpy()
+    x, v, C = state.x.numpy(), state.v.numpy(), state.C.numpy()
+    orbital = x[:, 0] * v[:, 1] - x[:, 1] * v[:, 0]
+    spin = D * (C[:, 1, 0] - C[:, 0, 1])
+    return float(np.sum(m * (orbital + spin)))
+
+
+def test_spinning_block_keeps_angular_momentum():
+    """APIC transfers conserve angular momentum exactly; what remains is the O(dt) error of the
+    explicit position update. For omega = 2 rad/s, dt = 2e-4 s and 1000 steps (omega t = 0.4 rad)
+    that drift is of order omega * dt * N * omega * dt ~ 1.6e-4 relative; we allow 1e-3."""
+    model, state = block_scene(2, res=32, gravity=NO_GRAVITY[2], dt=2e-4, groups=False)
+    x = state.x.numpy()
+    c = x.mean(axis=0)
+    omega = 2.0
+    r = x - c
+    state.v.assign(omega * np.stack([-r[:, 1], r[:, 0]], axis=1))
+    state.C.assign(np.broadcast_to(np.array([[0.0, -omega], [omega, 0.0]]), (len(x), 2, 2)))
+    D = model.dx**2 / 4
+    L0 = _angular_momentum_2d(model, state, D)
+    final = rollout(model, state, steps=1000)
+    L1 = _angular_momentum_2d(model, final, D)
+    assert abs(L1 - L0) <= 1e-3 * abs(L0)
+    # ...and the block really turned: the centroid-relative frame rotated by ~omega * t.
+    r1 = final.x.numpy() - final.x.numpy().mean(axis=0)
+    cross = r[:, 0] * r1[:, 1] - r[:, 1] * r1[:, 0]
+    angle = np.arctan2(cross.sum(), (r * r1).sum())
+    assert angle == pytest.approx(omega * 1000 * model.dt, rel=0.05)
+
+
+def test_free_fall_matches_closed_form(dim):
+    """Before contact the body is stress free and falls as x0 + v0 t - g t^2 / 2. Symplectic
+    Euler gives x_n = x0 + v0 t - g t (t + dt) / 2 exactly, so the tolerance is g dt t / 2."""
+    model, state = block_scene(dim, res=32, groups=False, dt=2e-4)
+    v0 = np.zeros(dim)
+    v0[0], v0[1] = 0.2, 0.5
+    state.v.assign(np.broadcast_to(v0, (model.num_particles, dim)))
+    x0 = state.x.numpy().mean(axis=0)
+    steps = 800
+    final = rollout(model, state, steps=steps)
+    t = steps * model.dt
+    g = np.array(model.gravity)
+    expected = x0 + v0 * t + 0.5 * g * t**2
+    got = final.x.numpy().mean(axis=0)
+    tol = 0.5 * 9.8 * model.dt * t * 1.001 + 1e-9
+    assert np.all(np.abs(got - expected) <= tol)
+    assert got[1] < x0[1] - 0.01  # it did fall, visibly
+
+
+def test_block_dropped_on_ground_comes_to_rest(dim):
+    """An elastic block dropped from 5 cm settles on the ground without sinking through it.
+
+    MLS-MPM with APIC is nearly non-dissipative, so the block rings for a while after impact;
+    contact (inelastic at the grid) and friction drain the energy within about 3 s."""
+    res = 32 if dim == 2 else 24
+    b = ModelBuilder(dim=dim, res=res, friction=0.8)
+    dx = b.dx
+    ground = b.ground_height
+    drop = 0.05
+    lo = [0.35, ground + drop] + [0.35] * (dim - 2)
+    hi = [0.6, ground + drop + 0.15] + [0.6] * (dim - 2)
+    b.add_box(lo, hi, E=3e4)
+    model, state = b.finalize(precision="float32")
+    mass = model.mass.numpy()
+    released = mass.sum() * 9.8 * drop  # potential energy turned into motion at impact (J)
+    samples: list[tuple[float, float]] = []
+
+    def record(s):
+        if s.step % 25 == 0:
+            v = s.v.numpy()
+            samples.append(
+                (float(s.x.numpy()[:, 1].min()), float(0.5 * (mass * (v**2).sum(1)).sum()))
+            )
+
+    steps = int(3.5 / model.dt)
+    rollout(model, state, steps=steps, callback=record)
+    lowest = np.array([m for m, _ in samples])
+    kinetic = np.array([k for _, k in samples])
+    assert lowest.min() >= ground - dx  # never sinks more than one grid cell
+    assert lowest[-1] < ground + 0.25 * dx  # it did land
+    tail = kinetic[int(len(kinetic) * 6 / 7) :]  # the last 0.5 s
+    assert tail.mean() < 0.01 * released
+
+
+def test_clamped_particles_do_not_move():
+    b = ModelBuilder(dim=2, res=32, gravity=(0.0, -9.8))
+    b.add_box((0.3, 0.3), (0.4, 0.4), fixed=True)
+    b.add_box((0.4, 0.3), (0.7, 0.4), group=0, fiber=(1.0, 0.0))
+    model, state = b.finalize(precision="float64")
+    fixed = model.fixed.numpy() == 1
+    act = as_actuation(model, 0.5 * np.sin(0.05 * np.arange(1500))[:, None])
+    final = rollout(model, state, act)
+    np.testing.assert_array_equal(final.x.numpy()[fixed], state.x.numpy()[fixed])
+    # The free part is held up by the clamp (a cantilever), not falling freely.
+    free_y = final.x.numpy()[~fixed][:, 1]
+    t = 1500 * model.dt
+    assert free_y.mean() > state.x.numpy()[~fixed][:, 1].mean() - 0.25 * 9.8 * t**2
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.3, float("inf")])
+def test_ground_friction(friction):
+    """A block sliding on the ground: frictionless keeps its speed, Coulomb friction
+    decelerates at about mu g, sticky stops it."""
+    b = ModelBuilder(dim=2, res=64, friction=friction)
+    g0 = b.ground_height
+    b.add_box((0.2, g0), (0.4, g0 + 0.05), v=(1.0, 0.0), E=1e5)
+    model, state = b.finalize(precision="float32")
+    steps = int(0.2 / model.dt)
+    final = rollout(model, state, steps=steps)
+    vx = final.v.numpy()[:, 0].mean()
+    if friction == 0.0:
+        assert vx > 0.95
+    elif np.isinf(friction):
+        assert vx < 0.5  # the bottom layer sticks; the rest is dragged to a near stop
+    else:
+        expected = 1.0 - friction * 9.8 * 0.2
+        assert vx == pytest.approx(expected, abs=0.15)
+
+
+def test_actuation_contracts_fiber():
+    """Positive actuation contracts the material along its fiber (no gravity)."""
+    b = ModelBuilder(dim=2, res=32, gravity=(0.0, 0.0))
+    b.add_box((0.3, 0.3), (0.6, 0.45), group=0, fiber=(1.0, 0.0))
+    model, state = b.finalize()
+    width0 = np.ptp(state.x.numpy()[:, 0])
+    final = rollout(model, state, as_actuation(model, np.full((300, 1), 0.5)))
+    assert np.ptp(final.x.numpy()[:, 0]) < width0 - 0.2 * model.dx
+    F = final.F.numpy()
+    assert np.median(F[:, 0, 0]) < 1.0
+
+
+@pytest.mark.parametrize("material", ["fixed_corotated", "neo_hookean"])
+def test_rest_state_is_stress_free_and_rotation_invariant(material):
+    """A rigidly rotated, unstrained block stays unstrained: no spurious stress."""
+    b = ModelBuilder(dim=3, res=16, gravity=(0.0, 0.0, 0.0))
+    b.add_box((0.35, 0.35, 0.35), (0.6, 0.6, 0.6), material=material)
+    model, state = b.finalize(precision="float64")
+    th = 0.7
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    state.F.assign(np.broadcast_to(R, (model.num_particles, 3, 3)))
+    final = rollout(model, state, steps=20)
+    assert np.abs(final.v.numpy()).max() < 1e-9

@@ -9,6 +9,7 @@ import warp as wp
 from softsense.sim import ModelBuilder
 
 wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING  # no per-module load messages
 
 
 def block_scene(

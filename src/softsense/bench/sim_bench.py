@@ -1,0 +1,155 @@
+"""``softsense bench sim``: simulator throughput in particle-steps per second.
+
+The scene is fixed so numbers are comparable across machines and with the Taichi peer:
+2D: 128^2 grid, 6,400 particles (an 80 x 80 block, 2 particles per cell per axis);
+3D: 64^3 grid, 29,791 particles (a 31^3 block). Four actuator groups (quadrants) driven by
+sine waves, fixed-corotated material, gravity and a frictional ground. Compilation is excluded:
+every measured call is preceded by a warm-up call of the same kernels.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import sys
+import time
+
+import numpy as np
+import warp as wp
+
+from .. import __version__
+from ..sim import ModelBuilder, as_actuation, rollout
+from ..sim.adjoint import CheckpointedRollout
+
+SCENES = {
+    2: {"res": 128, "block": 80, "dt": 1e-4},
+    3: {"res": 64, "block": 31, "dt": 2e-4},
+}
+
+
+def bench_scene(dim: int, steps: int, precision: str = "float32", device: str | None = None):
+    """Build the benchmark scene: returns ``(model, state, actuation (T, 1, 4), peer_dict)``."""
+    cfg = SCENES[dim]
+    b = ModelBuilder(dim=dim, res=cfg["res"], dt=cfg["dt"], friction=0.5,
+                     actuation_strength=2e4)
+    h = b.dx / 2
+    lo = np.array([0.34, 0.05] + [0.34] * (dim - 2))
+    n = cfg["block"]
+    axes = [lo[a] + h * (np.arange(n) + 0.5) for a in range(dim)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, dim)
+    centre = lo + n * h / 2
+    quadrant = (pts[:, 0] > centre[0]).astype(np.int32) + 2 * (pts[:, 1] > centre[1])
+    b.add_particles(pts, vol=h**dim, density=1000.0, E=5e4, nu=0.3, group=quadrant,
+                    fiber=np.eye(dim)[1])
+    model, state = b.finalize(precision=precision, device=device)
+    t = np.arange(steps)[:, None] * model.dt
+    act_np = 0.5 * np.sin(2 * np.pi * 5.0 * t + np.arange(4)[None, :] * np.pi / 2)
+    actuation = as_actuation(model, act_np)
+    m = model
+    peer = {
+        "dim": dim, "res": m.res, "dx": m.dx, "dt": m.dt,
+        "gravity": np.array(m.gravity, np.float32), "bound": m.bound,
+        "ground_height": m.ground_height, "friction": m.friction,
+        "x": pts.astype(np.float32), "v": np.zeros_like(pts, np.float32),
+        "mass": m.mass.numpy().copy(), "vol": m.vol.numpy().copy(),
+        "E": m.E.numpy().copy(), "nu": m.nu.numpy().copy(),
+        "group": quadrant.astype(np.int32), "fiber": m.fiber.numpy().copy(),
+        "fixed": np.zeros(len(pts), np.int32), "actuation": act_np.astype(np.float32),
+        "actuation_strength": m.actuation_strength,
+    }
+    return model, state, actuation, peer
+
+
+def _best(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        wp.synchronize()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def machine_info() -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform()}
+
+
+def versions() -> dict:
+    import torch
+
+    return {
+        "softsense": __version__, "warp": wp.config.version, "numpy": np.__version__,
+        "torch": torch.__version__, "python": sys.version.split()[0],
+    }
+
+
+def run_sim_benchmark(
+    dim: int = 2,
+    steps: int = 200,
+    backward_steps: int = 100,
+    repeats: int = 3,
+    peer: bool = True,
+    device: str | None = None,
+) -> dict:
+    """Measure forward and forward+backward throughput; returns the JSON-ready dict."""
+    model, state, actuation, peer_scene = bench_scene(dim, max(steps, backward_steps), device=device)
+    P = model.num_particles
+    rollout(model, state, actuation, steps=3)  # compile + warm up
+    fwd = _best(lambda: rollout(model, state, actuation, steps=steps), repeats)
+
+    act_b = as_actuation(model, actuation.numpy()[:backward_steps], requires_grad=True)
+    seed = {backward_steps: {"x": np.ones((P, dim), model.numpy_scalar())}}
+
+    def fwd_bwd(k=None):
+        roll = CheckpointedRollout(model, checkpoint_every=k)
+        roll.forward(state, act_b, observe=[backward_steps])
+        roll.backward(seed)
+        return roll
+
+    warm = CheckpointedRollout(model, checkpoint_every=2)
+    warm.forward(state, as_actuation(model, actuation.numpy()[:2]), observe=[2])
+    warm.backward({2: {"x": np.ones((P, dim), model.numpy_scalar())}})
+    bwd = _best(fwd_bwd, max(1, repeats - 1))
+    k = fwd_bwd().segment_length
+    bwd_full = _best(lambda: fwd_bwd(backward_steps), 1)
+    result = {
+        "benchmark": "sim",
+        "dim": dim,
+        "particles": P,
+        "grid": [model.res] * dim,
+        "dt": model.dt,
+        "steps": steps,
+        "backward_steps": backward_steps,
+        "checkpoint_every": k,
+        "forward_pps": P * steps / fwd,
+        "backward_pps": P * backward_steps / bwd,
+        "backward_full_tape_pps": P * backward_steps / bwd_full,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "device": str(model.device),
+        "machine": machine_info(),
+        "versions": versions(),
+    }
+    if peer:
+        from . import taichi_peer
+
+        if taichi_peer.available():
+            out = taichi_peer.run_peer(peer_scene, steps=steps, backward=True, repeats=repeats)
+            result["peer"] = f"taichi {out['taichi_version']} ({out['arch']})"
+            result["peer_forward_pps"] = out["forward_pps"]
+            result["peer_backward_pps"] = out["backward_pps"]
+            result["forward_ratio_vs_peer"] = result["forward_pps"] / out["forward_pps"]
+            if out["backward_pps"]:
+                result["backward_ratio_vs_peer"] = result["backward_pps"] / out["backward_pps"]
+        else:
+            result["peer"] = "taichi not installed (pip install 'softsense[bench]')"
+    return result

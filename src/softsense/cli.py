@@ -90,9 +90,9 @@ def cmd_demo(args) -> int:
     from .sim import as_actuation, rollout
     from .viz.frames import label_colors, render_frame, write_video
 
+    model, state = crawler2d(res=args.res).finalize(device=args.device)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    model, state = crawler2d(res=args.res).finalize(device=args.device)
     steps = int(round(args.seconds / model.dt))
     every = max(1, int(round(1.0 / (args.fps * model.dt))))
     act = as_actuation(model, periodic_actuation(steps, model.dt, model.num_groups))

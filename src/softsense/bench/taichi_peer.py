@@ -97,8 +97,10 @@ def _sim_class() -> type:
             x = np.ascontiguousarray(scene["x"], dtype=np.float32).reshape(-1, dim)
             n = x.shape[0]
             act = np.ascontiguousarray(scene["actuation"], dtype=np.float32)
-            if act.ndim == 1:
+            if act.ndim == 1:  # (steps,): a single group
                 act = act[:, None]
+            elif act.ndim == 3:  # (steps, scenes = 1, G)
+                act = act.reshape(act.shape[0], -1)
             if act.shape[0] < n_act_steps:
                 raise ValueError(f"actuation has {act.shape[0]} steps, {n_act_steps} are simulated")
             act = act[:n_act_steps]

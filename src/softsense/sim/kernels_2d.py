@@ -153,13 +153,15 @@ def kernels_2d(scalar) -> SimpleNamespace:
         grid_v: wp.array(dtype=vec),
     ):
         idx = wp.tid()
-        local = idx % (res * res)
-        i = local // res
-        j = local % res
         m = grid_m[idx]
         v = vec()
         if m > scalar(0.0) and grid_lock[idx] <= scalar(0.0):
             v = grid_mv[idx] / m + dt * gravity
+            # Node coordinates only for nodes with mass (integer division is costly on CPU
+            # and most nodes are empty).
+            local = idx % (res * res)
+            i = local // res
+            j = local % res
             # Frictionless walls: drop the velocity component pointing out of the domain.
             if i < bound and v[0] < scalar(0.0):
                 v = vec(scalar(0.0), v[1])

@@ -161,14 +161,16 @@ def kernels_3d(scalar) -> SimpleNamespace:
         grid_v: wp.array(dtype=vec),
     ):
         idx = wp.tid()
-        local = idx % (res * res * res)
-        i = local // (res * res)
-        j = (local // res) % res
-        k = local % res
         m = grid_m[idx]
         v = vec()
         if m > scalar(0.0) and grid_lock[idx] <= scalar(0.0):
             v = grid_mv[idx] / m + dt * gravity
+            # Node coordinates only for nodes with mass (integer division is costly on CPU
+            # and most nodes are empty).
+            local = idx % (res * res * res)
+            i = local // (res * res)
+            j = (local // res) % res
+            k = local % res
             # Frictionless walls: drop the velocity component pointing out of the domain.
             if i < bound and v[0] < scalar(0.0):
                 v = vec(scalar(0.0), v[1], v[2])

@@ -73,80 +73,87 @@ def launch_step(
     state_out: State,
     grid: Grid,
     err_offset: int = 0,
-) -> None:
+    record_cmd: bool = False,
+) -> list | None:
     """Launch the three kernels of one step (no error check, no grid clearing).
 
     ``err_offset`` is added to the particle index stored in the error slots, so a caller that
-    checks only every k steps can recover the step (see `check_errors`).
+    checks only every k steps can recover the step (see `check_errors`). With
+    ``record_cmd=True`` nothing runs: the three recorded `wp.Launch` objects are returned, for
+    replay by `StepReplay`.
     """
     k = kernels_for(model)
     s = model.scalar
     n = model.num_particles
     nodes = model.num_scenes * model.nodes_per_scene
     dev = model.device
-    wp.launch(
-        k.p2g,
-        dim=n,
-        inputs=[
-            state_in.x,
-            state_in.v,
-            state_in.C,
-            state_in.F,
-            model.mass,
-            model.vol,
-            model.E,
-            model.nu,
-            model.material,
-            model.group,
-            model.fiber,
-            model.fixed,
-            model.scene,
-            control.actuation,
-            s(model.actuation_strength),
-            model.res,
-            s(model.dx),
-            s(model.dt),
-            err_offset,
-        ],
-        outputs=[state_out.F, grid.mv, grid.m, grid.lock, grid.err],
-        device=dev,
-    )
-    wp.launch(
-        k.grid_update,
-        dim=nodes,
-        inputs=[
-            grid.mv,
-            grid.m,
-            grid.lock,
-            model.res,
-            s(model.dx),
-            s(model.dt),
-            model.gravity_vec(),
-            model.bound,
-            s(model.ground_height),
-            s(0.0 if model.sticky else model.friction),
-            int(model.sticky),
-        ],
-        outputs=[grid.v],
-        device=dev,
-    )
-    wp.launch(
-        k.g2p,
-        dim=n,
-        inputs=[
-            state_in.x,
-            grid.v,
-            model.fixed,
-            model.scene,
-            model.res,
-            s(model.dx),
-            s(model.dt),
-            err_offset,
-        ],
-        outputs=[state_out.x, state_out.v, state_out.C, grid.err],
-        device=dev,
-    )
+    launches = [
+        wp.launch(
+            k.p2g,
+            dim=n,
+            inputs=[
+                state_in.x, state_in.v, state_in.C, state_in.F,
+                model.mass, model.vol, model.E, model.nu, model.material, model.group,
+                model.fiber, model.fixed, model.scene, control.actuation,
+                s(model.actuation_strength), model.res, s(model.dx), s(model.dt), err_offset,
+            ],
+            outputs=[state_out.F, grid.mv, grid.m, grid.lock, grid.err],
+            device=dev,
+            record_cmd=record_cmd,
+        ),
+        wp.launch(
+            k.grid_update,
+            dim=nodes,
+            inputs=[
+                grid.mv, grid.m, grid.lock, model.res, s(model.dx), s(model.dt),
+                model.gravity_vec(), model.bound, s(model.ground_height),
+                s(0.0 if model.sticky else model.friction), int(model.sticky),
+            ],
+            outputs=[grid.v],
+            device=dev,
+            record_cmd=record_cmd,
+        ),
+        wp.launch(
+            k.g2p,
+            dim=n,
+            inputs=[state_in.x, grid.v, model.fixed, model.scene, model.res, s(model.dx),
+                    s(model.dt), err_offset],
+            outputs=[state_out.x, state_out.v, state_out.C, grid.err],
+            device=dev,
+            record_cmd=record_cmd,
+        ),
+    ]
     state_out.step = state_in.step + 1
+    return launches if record_cmd else None
+
+
+class StepReplay:
+    """Replays the recorded launches of steps ``a -> b`` and ``b -> a`` (ping-pong buffers).
+
+    Re-packing ~25 kernel arguments costs ~10 us per launch in Python; a recorded launch only
+    swaps the two arguments that change per step (the actuation row and the error offset).
+    """
+
+    def __init__(self, model: Model, a: State, b: State, grid: Grid, actuation_row: wp.array):
+        ctrl = Control(actuation_row)
+        self.model, self.grid = model, grid
+        self.states = (a, b)
+        self.cmds = (
+            launch_step(model, a, ctrl, b, grid, record_cmd=True),
+            launch_step(model, b, ctrl, a, grid, record_cmd=True),
+        )
+        a.step = b.step = 0
+
+    def step(self, parity: int, actuation_row: wp.array, err_offset: int) -> None:
+        """Advance ``states[parity]`` into ``states[1 - parity]``."""
+        p2g, grid_update, g2p = self.cmds[parity]
+        self.grid.clear()
+        p2g.set_param_by_name("actuation", actuation_row)
+        p2g.set_param_by_name("err_offset", err_offset)
+        g2p.set_param_by_name("err_offset", err_offset)
+        p2g.launch()
+        grid_update.launch()
+        g2p.launch()
 
 
 def check_errors(err: wp.array, first_step: int, num_particles: int) -> None:
@@ -282,18 +289,20 @@ def rollout(
     check_every = max(1, min(check_every, (2**31 - 1) // max(model.num_particles, 1) - 1))
     a = empty_state_like(state, requires_grad=False)
     b = empty_state_like(state, requires_grad=False)
-    a.assign(state)
     grid = Grid.allocate(model)
-    window_start = state.step
+    replay = StepReplay(model, a, b, grid, actuation[0])
+    a.assign(state)
+    window_start = step0 = state.step
+    current = a
     for t in range(steps):
-        grid.clear()
-        ctrl = Control(actuation[t] if per_step else actuation[0])
-        offset = (a.step - window_start) * model.num_particles
-        launch_step(model, a, ctrl, b, grid, err_offset=offset)
-        a, b = b, a
+        parity = t % 2
+        offset = (step0 + t - window_start) * model.num_particles
+        replay.step(parity, actuation[t] if per_step else actuation[0], offset)
+        current = replay.states[1 - parity]
+        current.step = step0 + t + 1
         if (t + 1) % check_every == 0 or t + 1 == steps:
             check_errors(grid.err, window_start, model.num_particles)
-            window_start = a.step
+            window_start = current.step
         if callback is not None:
-            callback(a)
-    return a
+            callback(current)
+    return current

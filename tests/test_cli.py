@@ -25,8 +25,23 @@ def test_demo_writes_gif_and_summary(tmp_path, capsys):
 
 
 def test_bench_sim_json(capsys):
-    assert main(["bench", "sim", "--json", "--steps", "5", "--backward-steps", "4",
-                 "--repeats", "1", "--no-peer"]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "sim",
+                "--json",
+                "--steps",
+                "5",
+                "--backward-steps",
+                "4",
+                "--repeats",
+                "1",
+                "--no-peer",
+            ]
+        )
+        == 0
+    )
     r = json.loads(capsys.readouterr().out)
     for key in ("forward_pps", "backward_pps", "peak_rss_mib", "device", "versions", "machine"):
         assert key in r

@@ -54,8 +54,12 @@ def cmd_bench_sim(args) -> int:
     from .bench.sim_bench import run_sim_benchmark
 
     r = run_sim_benchmark(
-        dim=args.dim, steps=args.steps, backward_steps=args.backward_steps,
-        repeats=args.repeats, peer=not args.no_peer, device=args.device,
+        dim=args.dim,
+        steps=args.steps,
+        backward_steps=args.backward_steps,
+        repeats=args.repeats,
+        peer=not args.no_peer,
+        device=args.device,
     )
     ratio = ""
     if "forward_ratio_vs_peer" in r:
@@ -70,11 +74,15 @@ def cmd_bench_sim(args) -> int:
         return 0
     print(f"{r['dim']}D, {r['particles']} particles, grid {r['grid']}, device {r['device']}")
     print(f"  forward            {r['forward_pps']:.3e} particle-steps/s")
-    print(f"  forward+backward   {r['backward_pps']:.3e} (checkpoint every {r['checkpoint_every']})")
+    print(
+        f"  forward+backward   {r['backward_pps']:.3e} (checkpoint every {r['checkpoint_every']})"
+    )
     print(f"  full tape          {r['backward_full_tape_pps']:.3e}")
     if "peer_forward_pps" in r:
-        print(f"  peer {r['peer']}: forward {r['peer_forward_pps']:.3e}, "
-              f"forward+backward {r['peer_backward_pps']:.3e}")
+        print(
+            f"  peer {r['peer']}: forward {r['peer_forward_pps']:.3e}, "
+            f"forward+backward {r['peer_backward_pps']:.3e}"
+        )
         print("  " + ratio)
     else:
         print(f"  peer: {r['peer']}" if "peer" in r else "  peer: skipped")
@@ -105,8 +113,9 @@ def cmd_demo(args) -> int:
     def on_step(s):
         bar.update(1)
         if s.step % every == 0:
-            frames.append(render_frame(s.x.numpy(), colors, model.domain_size,
-                                       ground=model.ground_height))
+            frames.append(
+                render_frame(s.x.numpy(), colors, model.domain_size, ground=model.ground_height)
+            )
             F = s.F.numpy()
             strain = 0.5 * (np.einsum("pki,pkj->pij", F, F) - np.eye(model.dim))
             max_strain[0] = max(max_strain[0], float(np.abs(strain).max()))

@@ -31,8 +31,7 @@ SCENES = {
 def bench_scene(dim: int, steps: int, precision: str = "float32", device: str | None = None):
     """Build the benchmark scene: returns ``(model, state, actuation (T, 1, 4), peer_dict)``."""
     cfg = SCENES[dim]
-    b = ModelBuilder(dim=dim, res=cfg["res"], dt=cfg["dt"], friction=0.5,
-                     actuation_strength=2e4)
+    b = ModelBuilder(dim=dim, res=cfg["res"], dt=cfg["dt"], friction=0.5, actuation_strength=2e4)
     h = b.dx / 2
     lo = np.array([0.34, 0.05] + [0.34] * (dim - 2))
     n = cfg["block"]
@@ -40,22 +39,33 @@ def bench_scene(dim: int, steps: int, precision: str = "float32", device: str | 
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, dim)
     centre = lo + n * h / 2
     quadrant = (pts[:, 0] > centre[0]).astype(np.int32) + 2 * (pts[:, 1] > centre[1])
-    b.add_particles(pts, vol=h**dim, density=1000.0, E=5e4, nu=0.3, group=quadrant,
-                    fiber=np.eye(dim)[1])
+    b.add_particles(
+        pts, vol=h**dim, density=1000.0, E=5e4, nu=0.3, group=quadrant, fiber=np.eye(dim)[1]
+    )
     model, state = b.finalize(precision=precision, device=device)
     t = np.arange(steps)[:, None] * model.dt
     act_np = 0.5 * np.sin(2 * np.pi * 5.0 * t + np.arange(4)[None, :] * np.pi / 2)
     actuation = as_actuation(model, act_np)
     m = model
     peer = {
-        "dim": dim, "res": m.res, "dx": m.dx, "dt": m.dt,
-        "gravity": np.array(m.gravity, np.float32), "bound": m.bound,
-        "ground_height": m.ground_height, "friction": m.friction,
-        "x": pts.astype(np.float32), "v": np.zeros_like(pts, np.float32),
-        "mass": m.mass.numpy().copy(), "vol": m.vol.numpy().copy(),
-        "E": m.E.numpy().copy(), "nu": m.nu.numpy().copy(),
-        "group": quadrant.astype(np.int32), "fiber": m.fiber.numpy().copy(),
-        "fixed": np.zeros(len(pts), np.int32), "actuation": act_np.astype(np.float32),
+        "dim": dim,
+        "res": m.res,
+        "dx": m.dx,
+        "dt": m.dt,
+        "gravity": np.array(m.gravity, np.float32),
+        "bound": m.bound,
+        "ground_height": m.ground_height,
+        "friction": m.friction,
+        "x": pts.astype(np.float32),
+        "v": np.zeros_like(pts, np.float32),
+        "mass": m.mass.numpy().copy(),
+        "vol": m.vol.numpy().copy(),
+        "E": m.E.numpy().copy(),
+        "nu": m.nu.numpy().copy(),
+        "group": quadrant.astype(np.int32),
+        "fiber": m.fiber.numpy().copy(),
+        "fixed": np.zeros(len(pts), np.int32),
+        "actuation": act_np.astype(np.float32),
         "actuation_strength": m.actuation_strength,
     }
     return model, state, actuation, peer
@@ -88,8 +98,11 @@ def versions() -> dict:
     import torch
 
     return {
-        "softsense": __version__, "warp": wp.config.version, "numpy": np.__version__,
-        "torch": torch.__version__, "python": sys.version.split()[0],
+        "softsense": __version__,
+        "warp": wp.config.version,
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "python": sys.version.split()[0],
     }
 
 
@@ -102,7 +115,9 @@ def run_sim_benchmark(
     device: str | None = None,
 ) -> dict:
     """Measure forward and forward+backward throughput; returns the JSON-ready dict."""
-    model, state, actuation, peer_scene = bench_scene(dim, max(steps, backward_steps), device=device)
+    model, state, actuation, peer_scene = bench_scene(
+        dim, max(steps, backward_steps), device=device
+    )
     P = model.num_particles
     rollout(model, state, actuation, steps=3)  # compile + warm up
     fwd = _best(lambda: rollout(model, state, actuation, steps=steps), repeats)

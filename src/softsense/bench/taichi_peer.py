@@ -118,8 +118,13 @@ def _sim_class() -> type:
             self.n_slots = n_slots
             self.res = int(scene["res"])
             self.dx = float(scene["dx"])
+            # 1 / dx rounded as float32 arithmetic would (positions are scaled by it, not divided).
+            self.inv_dx = float(np.float32(1.0) / np.float32(self.dx))
             self.dt = float(scene["dt"])
             self.bound = int(scene.get("bound", 3))
+            # Wall thickness (nodes) of each low face. Axis 1 (up) has no low wall: the floor is
+            # the ground plane with Coulomb friction (as in softsense.sim; see grid_op).
+            self.low_wall = tuple(0 if k == 1 else self.bound for k in range(dim))
             self.ground_height = float(scene["ground_height"])
             self.sticky = math.isinf(friction)
             self.mu_f = 0.0 if self.sticky else friction
@@ -204,7 +209,7 @@ def _sim_class() -> type:
             ``x / dx - base`` in cells, the three per-axis weight vectors and whether the 3^d
             stencil lies on the grid (``0 <= base <= res - 3`` on every axis).
             """
-            Xg = xp / self.dx
+            Xg = xp * self.inv_dx
             base = ti.cast(ti.floor(Xg - 0.5), ti.i32)
             fx = Xg - ti.cast(base, ti.f32)
             w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
@@ -284,6 +289,11 @@ def _sim_class() -> type:
         def grid_op(self):
             """Grid update: momentum -> velocity + gravity, locks, walls, ground friction.
 
+            Boundary convention (that of ``softsense.sim`` and DiffTaichi): a wall zeroes the
+            outward velocity component on nodes ``i < bound`` of the low faces and
+            ``i > res - bound`` of the high faces; the floor (low face of axis 1) has no wall, it
+            is the ground plane ``y = ground_height`` with Coulomb friction.
+
             Written with ``ti.select`` instead of mutating a local vector inside branches, which
             keeps the reverse-mode kernel simple (no loads of not-yet-stored locals).
             """
@@ -300,12 +310,13 @@ def _sim_class() -> type:
                 free = m > 0.0 and self.grid_lock[gi] <= 0.0
                 v_mass = self.grid_mv[gi] / ti.max(m, _TINY_MASS) + dt * self.gravity
                 v_node = ti.select(free, v_mass, zero)
-                # Frictionless walls: no outward velocity within `bound` nodes of each face.
+                # Frictionless walls: no outward velocity on nodes i < bound (low faces except the
+                # floor, which is the ground plane below) and i > res - bound (high faces).
                 v_wall = ti.Vector(
                     [
                         ti.select(
-                            (gi[d] < bound and v_node[d] < 0.0)
-                            or (gi[d] >= res - bound and v_node[d] > 0.0),
+                            (gi[d] < ti.static(self.low_wall[d]) and v_node[d] < 0.0)
+                            or (gi[d] > res - bound and v_node[d] > 0.0),
                             0.0,
                             v_node[d],
                         )
@@ -590,9 +601,12 @@ if __name__ == "__main__":
         fx_ = out["final_x"]
         drop = float(sc["x"][:, 1].mean() - fx_[:, 1].mean())
         free_fall = 0.5 * 9.8 * (n_steps * sc["dt"]) ** 2
+        # Symplectic Euler free fall after n steps: g dt^2 n (n + 1) / 2.
+        discrete = 0.5 * 9.8 * sc["dt"] ** 2 * n_steps * (n_steps + 1)
         print(
             f"{name}: P={sc['x'].shape[0]} steps={n_steps} "
             f"forward_pps={out['forward_pps']:.3e} backward_pps={out['backward_pps']:.3e} "
             f"finite={bool(np.isfinite(fx_).all())} com_drop={drop:.3e} m "
-            f"(free fall g t^2/2 = {free_fall:.3e} m) taichi {out['taichi_version']}"
+            f"(free fall g t^2/2 = {free_fall:.3e} m, discrete {discrete:.4e} m) "
+            f"taichi {out['taichi_version']}"
         )

@@ -29,7 +29,11 @@ def crawler2d(res: int = 128, E: float = 5e4, friction: float = 1.0) -> ModelBui
 
 
 def periodic_actuation(
-    steps: int, dt: float, groups: int, frequency: float = 4.0, amplitude: float = 0.5,
+    steps: int,
+    dt: float,
+    groups: int,
+    frequency: float = 4.0,
+    amplitude: float = 0.5,
     phases=CRAWLER_PHASES,
 ) -> np.ndarray:
     """Sinusoidal actuation a_g(t) = amplitude * sin(2 pi f t + phase_g), shape (steps, groups)."""

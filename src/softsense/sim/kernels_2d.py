@@ -11,6 +11,7 @@ from types import SimpleNamespace
 
 import warp as wp
 
+from .kernels_common import common_funcs
 from .types import mat_type, vec_type
 
 #: Sentinel stored in the error slots when nothing went wrong.
@@ -24,40 +25,19 @@ def kernels_2d(scalar) -> SimpleNamespace:
     mat = mat_type(2, scalar)
 
     @wp.func
-    def kirchhoff_stress(
-        Fn: mat, E: scalar, nu: scalar, material: int, act: scalar, fiber: vec
-    ) -> mat:
-        """Elastic plus active Kirchhoff stress tau = P F^T (Pa) of a deformation gradient."""
-        mu = E / (scalar(2.0) * (scalar(1.0) + nu))
-        la = E * nu / ((scalar(1.0) + nu) * (scalar(1.0) - scalar(2.0) * nu))
-        J = wp.determinant(Fn)
-        ident = wp.identity(n=2, dtype=scalar)
-        tau = mat()
-        if material == 0:
-            # Closed-form polar rotation in 2D: R = [[c, -s], [s, c]] with (c, s) the unit vector
-            # along (F00 + F11, F10 - F01); avoids atan2/cos/sin on the hot path.
-            a = Fn[0, 0] + Fn[1, 1]
-            b = Fn[1, 0] - Fn[0, 1]
-            r = wp.sqrt(a * a + b * b)
-            c = a / r
-            s = b / r
-            R = mat(c, -s, s, c)
-            tau = (
-                scalar(2.0) * mu * (Fn - R) * wp.transpose(Fn) + la * (J - scalar(1.0)) * J * ident
-            )
-        else:
-            tau = mu * (Fn * wp.transpose(Fn) - ident) + la * wp.log(J) * ident
-        f = Fn * fiber
-        return tau + act * wp.outer(f, f)
+    def polar_rotation(Fn: mat) -> mat:
+        """Closed-form polar rotation in 2D: R = [[c, -s], [s, c]] with (c, s) the unit vector
+        along (F00 + F11, F10 - F01); avoids atan2/cos/sin on the hot path."""
+        a = Fn[0, 0] + Fn[1, 1]
+        b = Fn[1, 0] - Fn[0, 1]
+        r = wp.sqrt(a * a + b * b)
+        c = a / r
+        s = b / r
+        return mat(c, -s, s, c)
 
-    @wp.func
-    def stencil_weights(fx: vec) -> wp.types.matrix(shape=(3, 2), dtype=scalar):
-        """Rows: quadratic B-spline weights of the 3 stencil nodes, per axis."""
-        half = scalar(0.5)
-        w0 = half * wp.cw_mul(vec(scalar(1.5)) - fx, vec(scalar(1.5)) - fx)
-        w1 = vec(scalar(0.75)) - wp.cw_mul(fx - vec(scalar(1.0)), fx - vec(scalar(1.0)))
-        w2 = half * wp.cw_mul(fx - vec(half), fx - vec(half))
-        return wp.matrix_from_rows(w0, w1, w2)
+    common = common_funcs(2, scalar, polar_rotation)
+    kirchhoff_stress = common.kirchhoff_stress
+    stencil_weights = common.stencil_weights
 
     @wp.kernel(module="unique")
     def p2g(

@@ -12,6 +12,7 @@ from types import SimpleNamespace
 
 import warp as wp
 
+from .kernels_common import common_funcs
 from .types import mat_type, vec_type
 
 #: Newton iterations of the polar decomposition; a stretch of 5x converges to 1e-7 in 6.
@@ -31,34 +32,9 @@ def kernels_3d(scalar) -> SimpleNamespace:
             R = scalar(0.5) * (R + wp.transpose(wp.inverse(R)))
         return R
 
-    @wp.func
-    def kirchhoff_stress(
-        Fn: mat, E: scalar, nu: scalar, material: int, act: scalar, fiber: vec
-    ) -> mat:
-        """Elastic plus active Kirchhoff stress tau = P F^T (Pa) of a deformation gradient."""
-        mu = E / (scalar(2.0) * (scalar(1.0) + nu))
-        la = E * nu / ((scalar(1.0) + nu) * (scalar(1.0) - scalar(2.0) * nu))
-        J = wp.determinant(Fn)
-        ident = wp.identity(n=3, dtype=scalar)
-        tau = mat()
-        if material == 0:
-            R = polar_rotation(Fn)
-            tau = (
-                scalar(2.0) * mu * (Fn - R) * wp.transpose(Fn) + la * (J - scalar(1.0)) * J * ident
-            )
-        else:
-            tau = mu * (Fn * wp.transpose(Fn) - ident) + la * wp.log(J) * ident
-        f = Fn * fiber
-        return tau + act * wp.outer(f, f)
-
-    @wp.func
-    def stencil_weights(fx: vec) -> mat:
-        """Rows: quadratic B-spline weights of the 3 stencil nodes, per axis."""
-        half = scalar(0.5)
-        w0 = half * wp.cw_mul(vec(scalar(1.5)) - fx, vec(scalar(1.5)) - fx)
-        w1 = vec(scalar(0.75)) - wp.cw_mul(fx - vec(scalar(1.0)), fx - vec(scalar(1.0)))
-        w2 = half * wp.cw_mul(fx - vec(half), fx - vec(half))
-        return wp.matrix_from_rows(w0, w1, w2)
+    common = common_funcs(3, scalar, polar_rotation)
+    kirchhoff_stress = common.kirchhoff_stress
+    stencil_weights = common.stencil_weights
 
     @wp.kernel(module="unique")
     def p2g(

@@ -21,7 +21,7 @@ import numpy as np
 import warp as wp
 
 from .model import Model
-from .solver import Grid, check_control, check_errors, launch_step
+from .solver import Grid, check_control, check_errors, check_state_finite, launch_step
 from .state import Control, State, empty_state_like
 
 FIELDS = ("x", "v", "C", "F")
@@ -106,6 +106,7 @@ class CheckpointedRollout:
         """
         model = self.model
         check_control(model, actuation)
+        check_state_finite(state0)
         if actuation.ndim != 3:
             raise ValueError("actuation must be a (T, scenes, groups) sequence")
         steps = actuation.shape[0]

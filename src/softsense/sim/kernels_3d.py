@@ -66,22 +66,23 @@ def kernels_3d(scalar) -> SimpleNamespace:
         p = wp.tid()
         inv_dx = scalar(1.0) / dx
         xp = x[p] * inv_dx
-        # NaN/inf anywhere in the particle's state poisons this sum of squares (a cheap finiteness check
-        # that names the particle where the problem starts, before it spreads over the grid).
-        vsum = wp.dot(v[p], v[p]) + wp.ddot(C[p], C[p]) + wp.ddot(F[p], F[p])
+        # Every stencil node must lie on the grid: base = floor(xp - 1/2) in [0, res - 3], i.e.
+        # xp in [1/2, res - 3/2). Tested in floating point (NaN fails it too) before any cast.
+        lo = scalar(0.5)
+        hi = scalar(res) - scalar(1.5)
+        # (Past this check xp - 1/2 >= 0, so int() truncation is floor.)
         if not (
-            wp.isfinite(xp[0]) and wp.isfinite(xp[1]) and wp.isfinite(xp[2]) and wp.isfinite(vsum)
+            xp[0] >= lo and xp[0] < hi and xp[1] >= lo and xp[1] < hi and xp[2] >= lo and xp[2] < hi
         ):
-            wp.atomic_min(err, 1, err_offset + p)
+            if wp.isfinite(xp[0]) and wp.isfinite(xp[1]) and wp.isfinite(xp[2]):
+                wp.atomic_min(err, 0, err_offset + p)
+            else:
+                wp.atomic_min(err, 1, err_offset + p)
             F_out[p] = F[p]
             return
-        bx = int(wp.floor(xp[0] - scalar(0.5)))
-        by = int(wp.floor(xp[1] - scalar(0.5)))
-        bz = int(wp.floor(xp[2] - scalar(0.5)))
-        if bx < 0 or by < 0 or bz < 0 or bx > res - 3 or by > res - 3 or bz > res - 3:
-            wp.atomic_min(err, 0, err_offset + p)
-            F_out[p] = F[p]
-            return
+        bx = int(xp[0] - scalar(0.5))
+        by = int(xp[1] - scalar(0.5))
+        bz = int(xp[2] - scalar(0.5))
         fx = xp - vec(scalar(bx), scalar(by), scalar(bz))
         W = stencil_weights(fx)
 
@@ -187,15 +188,16 @@ def kernels_3d(scalar) -> SimpleNamespace:
         p = wp.tid()
         inv_dx = scalar(1.0) / dx
         xp = x[p] * inv_dx
-        if not (wp.isfinite(xp[0]) and wp.isfinite(xp[1]) and wp.isfinite(xp[2])):
-            x_out[p] = x[p]
+        lo = scalar(0.5)
+        hi = scalar(res) - scalar(1.5)
+        if not (
+            xp[0] >= lo and xp[0] < hi and xp[1] >= lo and xp[1] < hi and xp[2] >= lo and xp[2] < hi
+        ):
+            x_out[p] = x[p]  # reported by p2g, which saw the same position
             return
-        bx = int(wp.floor(xp[0] - scalar(0.5)))
-        by = int(wp.floor(xp[1] - scalar(0.5)))
-        bz = int(wp.floor(xp[2] - scalar(0.5)))
-        if bx < 0 or by < 0 or bz < 0 or bx > res - 3 or by > res - 3 or bz > res - 3:
-            x_out[p] = x[p]
-            return
+        bx = int(xp[0] - scalar(0.5))
+        by = int(xp[1] - scalar(0.5))
+        bz = int(xp[2] - scalar(0.5))
         fx = xp - vec(scalar(bx), scalar(by), scalar(bz))
         W = stencil_weights(fx)
         # C = (4/dx) [sum w v_i o^T - v fx^T] with the columns of sum w v_i o^T accumulated

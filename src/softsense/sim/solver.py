@@ -218,6 +218,26 @@ def check_errors(err: wp.array, first_step: int, num_particles: int) -> None:
     )
 
 
+def check_state_finite(state: State) -> None:
+    """Raise `NonFiniteStateError` naming the first particle with a NaN/inf in x, v, C or F.
+
+    Run on the host once per rollout: inside the kernels only positions are checked on the
+    hot path (the check of every field cost 10% of a step), so bad input is caught here.
+    """
+    bad = np.zeros(state.num_particles, dtype=bool)
+    for a in state.arrays():
+        vals = a.numpy().reshape(state.num_particles, -1)
+        bad |= ~np.all(np.isfinite(vals), axis=1)
+    if bad.any():
+        p = int(np.argmax(bad))
+        raise NonFiniteStateError(
+            f"particle {p} has a non-finite position, velocity, affine velocity or deformation "
+            f"gradient in the state at step {state.step}",
+            state.step,
+            p,
+        )
+
+
 def step(
     model: Model,
     state_in: State,
@@ -243,6 +263,7 @@ def step(
     if state_out is state_in:
         raise ValueError("state_out must be a different State than state_in")
     check_control(model, control.actuation)
+    check_state_finite(state_in)
     grid = grid or Grid.allocate(model)
     grid.clear()
     launch_step(model, state_in, control, state_out, grid)
@@ -318,6 +339,7 @@ def rollout(
     if check_every is None:
         check_every = 1 if wp.get_device(model.device).is_cpu else 100
     check_every = max(1, min(check_every, (2**31 - 1) // max(model.num_particles, 1) - 1))
+    check_state_finite(state)
     a = empty_state_like(state, requires_grad=False)
     b = empty_state_like(state, requires_grad=False)
     grid = Grid.allocate(model)

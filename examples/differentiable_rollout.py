@@ -11,6 +11,7 @@ import torch
 import warp as wp
 
 from softsense.robots import crawler2d
+from softsense.sim.adjoint import CheckpointedRollout
 from softsense.sim.torch_bridge import simulate
 
 wp.config.quiet = True
@@ -27,9 +28,10 @@ def main(iterations: int = 5) -> list[float]:
     v0 = torch.zeros_like(x0)
     opt = torch.optim.Adam([knots], lr=0.3)
     history = []
+    engine = CheckpointedRollout(model)  # reused: keeps its buffers between iterations
     for it in range(iterations):
         act = torch.tanh(knots).repeat_interleave(interval, dim=0)[:steps]
-        x, _, _, _ = simulate(model, x0, v0, act)
+        x, _, _, _ = simulate(model, x0, v0, act, engine=engine)
         distance = x0[:, 0].mean() - x[-1, :, 0].mean()
         opt.zero_grad()
         (-distance).backward()

@@ -5,9 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import warp as wp
 
-from softsense.sim import as_actuation, make_state
+from softsense.sim import Control, Grid, as_actuation, make_state
 from softsense.sim.adjoint import CheckpointedRollout
+from softsense.sim.solver import launch_step
+from softsense.sim.state import empty_state_like
 from softsense.sim.torch_bridge import simulate
 
 from .conftest import block_scene
@@ -99,6 +102,25 @@ def test_checkpointed_equals_full_tape(setup):
         np.testing.assert_allclose(grads.state0[f], g_full.state0[f], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(grads.actuation, g_full.actuation, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(grads.params["E"], g_full.params["E"], rtol=1e-12, atol=1e-20)
+
+
+def test_checkpointed_equals_plain_warp_tape(setup):
+    """Against an independent reference: one `wp.Tape` over every step, no recorded launches."""
+    model, state0, act, weights, grads, _ = setup
+    act_wp = as_actuation(model, act, requires_grad=True)
+    states = [empty_state_like(state0, requires_grad=True) for _ in range(STEPS + 1)]
+    states[0].assign(state0)
+    grids = [Grid.allocate(model, requires_grad=True) for _ in range(STEPS)]
+    model.E.grad.zero_()
+    tape = wp.Tape()
+    with tape:
+        for t in range(STEPS):
+            launch_step(model, states[t], Control(act_wp[t]), states[t + 1], grids[t])
+    states[-1].x.grad.assign(weights)
+    tape.backward()
+    np.testing.assert_allclose(grads.state0["v"], states[0].v.grad.numpy(), rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(grads.actuation, act_wp.grad.numpy(), rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(grads.params["E"], model.E.grad.numpy(), rtol=1e-10, atol=1e-20)
 
 
 def test_intermediate_observations_match_split_loss(setup):

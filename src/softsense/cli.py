@@ -77,7 +77,10 @@ def cmd_bench_sim(args) -> int:
     print(
         f"  forward+backward   {r['backward_pps']:.3e} (checkpoint every {r['checkpoint_every']})"
     )
-    print(f"  full tape          {r['backward_full_tape_pps']:.3e}")
+    print(
+        f"  10 segments        {r['backward_checkpointed_pps']:.3e} "
+        f"(checkpoint every {r['backward_checkpointed_every']})"
+    )
     if "peer_forward_pps" in r:
         print(
             f"  peer {r['peer']}: forward {r['peer_forward_pps']:.3e}, "

@@ -114,7 +114,12 @@ def run_sim_benchmark(
     peer: bool = True,
     device: str | None = None,
 ) -> dict:
-    """Measure forward and forward+backward throughput; returns the JSON-ready dict."""
+    """Measure forward and forward+backward throughput; returns the JSON-ready dict.
+
+    ``backward_pps`` uses the default checkpointing policy (for short rollouts the whole
+    rollout is one taped segment, so nothing is recomputed); ``backward_checkpointed_pps``
+    forces ten segments, each recomputed once in the backward pass.
+    """
     model, state, actuation, peer_scene = bench_scene(
         dim, max(steps, backward_steps), device=device
     )
@@ -125,18 +130,21 @@ def run_sim_benchmark(
     act_b = as_actuation(model, actuation.numpy()[:backward_steps], requires_grad=True)
     seed = {backward_steps: {"x": np.ones((P, dim), model.numpy_scalar())}}
 
-    def fwd_bwd(k=None):
+    def timed_gradient(k):
+        # One engine per setting, reused as an optimisation loop would: the first call builds
+        # its buffers and recorded launches (and compiles the adjoints); the rest are timed.
         roll = CheckpointedRollout(model, checkpoint_every=k)
-        roll.forward(state, act_b, observe=[backward_steps])
-        roll.backward(seed)
-        return roll
 
-    warm = CheckpointedRollout(model, checkpoint_every=2)
-    warm.forward(state, as_actuation(model, actuation.numpy()[:2]), observe=[2])
-    warm.backward({2: {"x": np.ones((P, dim), model.numpy_scalar())}})
-    bwd = _best(fwd_bwd, max(1, repeats - 1))
-    k = fwd_bwd().segment_length
-    bwd_full = _best(lambda: fwd_bwd(backward_steps), 1)
+        def fwd_bwd():
+            roll.forward(state, act_b, observe=[backward_steps])
+            roll.backward(seed)
+
+        fwd_bwd()
+        return _best(fwd_bwd, max(1, repeats - 1)), roll.segment_length
+
+    bwd, k = timed_gradient(None)
+    k_small = max(1, backward_steps // 10)
+    bwd_ckpt, _ = timed_gradient(k_small)
     result = {
         "benchmark": "sim",
         "dim": dim,
@@ -148,7 +156,8 @@ def run_sim_benchmark(
         "checkpoint_every": k,
         "forward_pps": P * steps / fwd,
         "backward_pps": P * backward_steps / bwd,
-        "backward_full_tape_pps": P * backward_steps / bwd_full,
+        "backward_checkpointed_pps": P * backward_steps / bwd_ckpt,
+        "backward_checkpointed_every": k_small,
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "device": str(model.device),
         "machine": machine_info(),

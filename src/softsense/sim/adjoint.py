@@ -21,10 +21,19 @@ import numpy as np
 import warp as wp
 
 from .model import Model
-from .solver import Grid, check_control, check_errors, check_state_finite, launch_step
+from .solver import (
+    Grid,
+    StepReplay,
+    check_control,
+    check_errors,
+    check_state_finite,
+    step_launch_specs,
+)
 from .state import Control, State, empty_state_like
 
 FIELDS = ("x", "v", "C", "F")
+#: Per-particle model arrays that can carry gradients.
+PARAMS = ("E", "nu", "mass", "vol")
 
 
 @dataclass
@@ -51,12 +60,25 @@ def _grid_bytes(model: Model) -> int:
     return n * itemsize * (2 * model.dim + 2)
 
 
-def default_checkpoint_every(model: Model, state: State, steps: int) -> int:
-    """Segment length minimising ``(T/k) * state + k * taped_step`` memory: ``sqrt(T s / t)``."""
+#: Memory (bytes) the taped segment may use by default. Longer segments mean fewer restarts and,
+#: when the whole rollout fits, no recomputation at all.
+SEGMENT_BUDGET = 256 * 1024**2
+
+
+def default_checkpoint_every(
+    model: Model, state: State, steps: int, budget: int = SEGMENT_BUDGET
+) -> int:
+    """Default segment length k.
+
+    The longest segment whose taped steps fit in ``budget`` bytes, but never shorter than the
+    memory-optimal ``sqrt(T s / t)`` (which minimises ``(T/k) s + k t`` for state size ``s``
+    and taped-step size ``t``).
+    """
     s = _state_bytes(state)
     taped = 2 * (_grid_bytes(model) + s)  # values + adjoints of one step's grid and state
-    k = int(round(math.sqrt(steps * s / taped)))
-    return max(1, min(steps, k))
+    k_opt = int(round(math.sqrt(steps * s / taped)))
+    k_budget = budget // taped
+    return max(1, min(steps, max(k_opt, k_budget)))
 
 
 class CheckpointedRollout:
@@ -82,8 +104,9 @@ class CheckpointedRollout:
         self._actuation: wp.array | None = None
         self._steps = 0
         self._k = 1
-        self._seg_states: list[State] = []
-        self._seg_grids: list[Grid] = []
+        self._slots: _SegmentSlots | None = None
+        self._taped_segment = -1
+        self._slots_key: tuple | None = None
 
     @property
     def segment_length(self) -> int:
@@ -126,34 +149,62 @@ class CheckpointedRollout:
             c.step = s.step - state0.step
             return c
 
+        # Checkpoint buffers are reused across forward() calls: fresh allocations cost page
+        # faults that showed up as +-40% timing noise in optimisation loops.
+        previous = self._checkpoints
+        self._checkpoints = {}
+
+        def checkpoint(t: int, s: State) -> None:
+            c = previous.pop(t, None)
+            if c is None or c.x.shape != s.x.shape:
+                c = empty_state_like(s, requires_grad=False)
+            c.assign(s)
+            c.step = t
+            self._checkpoints[t] = c
+
         out: dict[int, State] = {}
-        self._checkpoints = {0: snapshot(state0)}
+        checkpoint(0, state0)
         if 0 in observe:
             out[0] = snapshot(state0)
-        a = snapshot(state0)
-        b = empty_state_like(a)
+        # Steps before the last segment run on the fast replay path, keeping checkpoints; the
+        # last segment runs directly in the taped slots, so backward() need not recompute it.
+        last_start = ((steps - 1) // self._k) * self._k
+        a = empty_state_like(state0, requires_grad=False)
+        b = empty_state_like(state0, requires_grad=False)
         grid = Grid.allocate(model)
-        for t in range(steps):
-            grid.clear()
-            launch_step(model, a, Control(actuation[t]), b, grid)
-            check_errors(grid.err, a.step + state0.step, model.num_particles)
-            a, b = b, a
-            if (t + 1) % self._k == 0 and t + 1 < steps:
-                self._checkpoints[t + 1] = snapshot(a)
+        replay = StepReplay(model, a, b, grid, actuation[0])
+        a.assign(state0)
+        current = a
+        for t in range(last_start):
+            replay.step(t % 2, actuation[t], 0)
+            check_errors(grid.err, state0.step + t, model.num_particles)
+            current = replay.states[1 - t % 2]
+            current.step = state0.step + t + 1
+            if (t + 1) % self._k == 0:
+                checkpoint(t + 1, current)
             if t + 1 in observe:
-                out[t + 1] = snapshot(a)
+                out[t + 1] = snapshot(current)
+        slots = self._segment_slots(state0)
+        slots.states[0].assign(current)
+        for j in range(steps - last_start):
+            slots.grids[j].clear()
+            slots.forward(j, actuation[last_start + j])
+            check_errors(slots.grids[j].err, state0.step + last_start + j, model.num_particles)
+            slots.states[j + 1].step = state0.step + last_start + j + 1
+            if last_start + j + 1 in observe:
+                out[last_start + j + 1] = snapshot(slots.states[j + 1])
+        self._taped_segment = last_start
         self._step_offset = state0.step
         for s in out.values():
             s.step += state0.step
         return out
 
-    def _ensure_segment_buffers(self, like: State) -> None:
-        need = self._k + 1
-        if len(self._seg_states) != need:
-            self._seg_states = [empty_state_like(like, requires_grad=True) for _ in range(need)]
-            self._seg_grids = [
-                Grid.allocate(self.model, requires_grad=True) for _ in range(need - 1)
-            ]
+    def _segment_slots(self, like: State) -> _SegmentSlots:
+        key = (self._k, tuple(getattr(self.model, n).requires_grad for n in PARAMS))
+        if self._slots is None or self._slots_key != key:
+            self._slots = _SegmentSlots(self.model, like, self._k, self._actuation[0])
+            self._slots_key = key
+        return self._slots
 
     def backward(self, adjoints: Mapping[int, Mapping[str, np.ndarray]]) -> Gradients:
         """Gradients given the adjoints ``dL/d state_t`` of the observed states.
@@ -168,41 +219,37 @@ class CheckpointedRollout:
         steps, k = self._steps, self._k
         act = self._actuation
         act.grad.zero_()
-        params = {
-            name: getattr(model, name)
-            for name in ("E", "nu", "mass", "vol")
-            if getattr(model, name).requires_grad
-        }
+        params = {n: getattr(model, n) for n in PARAMS if getattr(model, n).requires_grad}
         for arr in params.values():
             arr.grad.zero_()
-        self._ensure_segment_buffers(self._checkpoints[0])
+        slots = self._segment_slots(self._checkpoints[0])
         carry: dict[str, np.ndarray] | None = None
         starts = list(range(0, steps, k))
         for s0 in reversed(starts):
             s1 = min(s0 + k, steps)
             length = s1 - s0
-            states = self._seg_states
-            states[0].assign(self._checkpoints[s0])
-            for st in states:
+            states = slots.states
+            for st in states[: length + 1]:
                 st.zero_grad()
-            for g in self._seg_grids[:length]:
-                g.clear()
-            tape = wp.Tape()
-            with tape:
+            if s0 == self._taped_segment:  # left in the slots by forward()
+                for g in slots.grids[:length]:
+                    g.zero_grad()
+            else:
+                states[0].assign(self._checkpoints[s0])
                 for j in range(length):
-                    launch_step(
-                        model, states[j], Control(act[s0 + j]), states[j + 1], self._seg_grids[j]
-                    )
-            for g in self._seg_grids[:length]:
-                check_errors(g.err, self._step_offset + s0, model.num_particles)
+                    slots.grids[j].clear()
+                    slots.forward(j, act[s0 + j])
+                for g in slots.grids[:length]:
+                    check_errors(g.err, self._step_offset + s0, model.num_particles)
             if carry is not None:
                 _add_adjoint(states[length], carry)
             for t in range(s0 + 1, s1 + 1):
                 if t in adjoints:
                     _add_adjoint(states[t - s0], adjoints[t])
-            tape.backward()
+            for j in reversed(range(length)):
+                slots.adjoint(j, act[s0 + j])
             carry = {f: a.grad.numpy().copy() for f, a in zip(FIELDS, states[0].arrays())}
-            del tape  # not tape.reset(): that would zero the accumulated parameter gradients
+        self._taped_segment = -1  # the slots now hold the first segment
         assert carry is not None
         if 0 in adjoints:
             for f, g in adjoints[0].items():
@@ -212,6 +259,75 @@ class CheckpointedRollout:
             actuation=act.grad.numpy().copy(),
             params={n: a.grad.numpy().copy() for n, a in params.items()},
         )
+
+
+class _SegmentSlots:
+    """Reusable buffers and recorded launches for one taped segment of ``k`` steps.
+
+    Slot ``j`` holds state ``j`` (with gradients), the grid of step ``j`` and the recorded
+    forward and adjoint launches of step ``j -> j + 1``. Replaying a recorded launch only
+    swaps the per-step actuation row; packing ~25 kernel arguments anew costs ~10-30 us per
+    launch, which is 10% of a backward step on the CPU. This replaces a `wp.Tape`, whose
+    ``backward`` would issue exactly these adjoint launches in reverse order.
+    """
+
+    def __init__(self, model: Model, like: State, k: int, act_row: wp.array) -> None:
+        self.states = [empty_state_like(like, requires_grad=True) for _ in range(k + 1)]
+        self.grids = [Grid.allocate(model, requires_grad=True) for _ in range(k)]
+        adjoint_of = wp.Tape().get_adjoint  # the tape's rule for an argument's adjoint
+        dev = model.device
+        self._forward: list[list] = []
+        self._adjoint: list[list] = []
+        for j in range(k):
+            specs = step_launch_specs(
+                model, self.states[j], Control(act_row), self.states[j + 1], self.grids[j]
+            )
+            self._forward.append(
+                [
+                    wp.launch(
+                        sp.kernel,
+                        dim=sp.dim,
+                        inputs=sp.inputs,
+                        outputs=sp.outputs,
+                        device=dev,
+                        record_cmd=True,
+                    )
+                    for sp in specs
+                ]
+            )
+            self._adjoint.append(
+                [
+                    wp.launch(
+                        sp.kernel,
+                        dim=sp.dim,
+                        inputs=sp.inputs,
+                        outputs=sp.outputs,
+                        adj_inputs=[adjoint_of(a) for a in sp.inputs],
+                        adj_outputs=[adjoint_of(a) for a in sp.outputs],
+                        adjoint=True,
+                        device=dev,
+                        record_cmd=True,
+                    )
+                    for sp in specs
+                ]
+            )
+
+    def forward(self, j: int, act_row: wp.array) -> None:
+        """Run step ``j`` of the segment with actuation ``act_row`` (S, G)."""
+        p2g, grid_update, g2p = self._forward[j]
+        p2g.set_param_by_name("actuation", act_row)
+        p2g.launch()
+        grid_update.launch()
+        g2p.launch()
+
+    def adjoint(self, j: int, act_row: wp.array) -> None:
+        """Back-propagate step ``j``: the adjoint launches in reverse order."""
+        p2g, grid_update, g2p = self._adjoint[j]
+        g2p.launch()
+        grid_update.launch()
+        p2g.set_param_by_name("actuation", act_row)
+        p2g.set_param_by_name("actuation", act_row.grad, adjoint=True)
+        p2g.launch()
 
 
 def _add_adjoint(state: State, adj: Mapping[str, np.ndarray]) -> None:

@@ -39,7 +39,14 @@ class Grid:
     v: wp.array
     err: wp.array
 
+    def zero_grad(self) -> None:
+        """Zero the adjoint arrays (values are kept)."""
+        for a in (self.mv, self.m, self.v):
+            if a.grad is not None:
+                a.grad.zero_()
+
     def clear(self) -> None:
+        """Zero the accumulated values and the adjoints before a step."""
         for a in (self.mv, self.m, self.lock):
             a.zero_()
             if a.grad is not None:
@@ -66,32 +73,38 @@ def new_error_slots(device: str) -> wp.array:
     return wp.array(np.full(2, NO_ERROR, np.int32), dtype=wp.int32, device=device)
 
 
-def launch_step(
+@dataclass
+class LaunchSpec:
+    """One kernel launch of a step: kernel, thread count, inputs and outputs."""
+
+    kernel: object
+    dim: int
+    inputs: list
+    outputs: list
+
+
+def step_launch_specs(
     model: Model,
     state_in: State,
     control: Control,
     state_out: State,
     grid: Grid,
     err_offset: int = 0,
-    record_cmd: bool = False,
-) -> list | None:
-    """Launch the three kernels of one step (no error check, no grid clearing).
+) -> list[LaunchSpec]:
+    """The three launches (P2G, grid update, G2P) of one step from ``state_in`` to ``state_out``.
 
     ``err_offset`` is added to the particle index stored in the error slots, so a caller that
-    checks only every k steps can recover the step (see `check_errors`). With
-    ``record_cmd=True`` nothing runs: the three recorded `wp.Launch` objects are returned, for
-    replay by `StepReplay`.
+    checks only every k steps can recover the step (see `check_errors`).
     """
     k = kernels_for(model)
     s = model.scalar
     n = model.num_particles
     nodes = model.num_scenes * model.nodes_per_scene
-    dev = model.device
-    launches = [
-        wp.launch(
+    return [
+        LaunchSpec(
             k.p2g,
-            dim=n,
-            inputs=[
+            n,
+            [
                 state_in.x,
                 state_in.v,
                 state_in.C,
@@ -112,14 +125,12 @@ def launch_step(
                 s(model.dt),
                 err_offset,
             ],
-            outputs=[state_out.F, grid.mv, grid.m, grid.lock, grid.err],
-            device=dev,
-            record_cmd=record_cmd,
+            [state_out.F, grid.mv, grid.m, grid.lock, grid.err],
         ),
-        wp.launch(
+        LaunchSpec(
             k.grid_update,
-            dim=nodes,
-            inputs=[
+            nodes,
+            [
                 grid.mv,
                 grid.m,
                 grid.lock,
@@ -132,14 +143,12 @@ def launch_step(
                 s(0.0 if model.sticky else model.friction),
                 int(model.sticky),
             ],
-            outputs=[grid.v],
-            device=dev,
-            record_cmd=record_cmd,
+            [grid.v],
         ),
-        wp.launch(
+        LaunchSpec(
             k.g2p,
-            dim=n,
-            inputs=[
+            n,
+            [
                 state_in.x,
                 grid.v,
                 model.fixed,
@@ -149,10 +158,35 @@ def launch_step(
                 s(model.dt),
                 err_offset,
             ],
-            outputs=[state_out.x, state_out.v, state_out.C, grid.err],
-            device=dev,
-            record_cmd=record_cmd,
+            [state_out.x, state_out.v, state_out.C, grid.err],
         ),
+    ]
+
+
+def launch_step(
+    model: Model,
+    state_in: State,
+    control: Control,
+    state_out: State,
+    grid: Grid,
+    err_offset: int = 0,
+    record_cmd: bool = False,
+) -> list | None:
+    """Launch the three kernels of one step (no error check, no grid clearing).
+
+    With ``record_cmd=True`` nothing runs: the three recorded `wp.Launch` objects are
+    returned, for replay (see `StepReplay`).
+    """
+    launches = [
+        wp.launch(
+            sp.kernel,
+            dim=sp.dim,
+            inputs=sp.inputs,
+            outputs=sp.outputs,
+            device=model.device,
+            record_cmd=record_cmd,
+        )
+        for sp in step_launch_specs(model, state_in, control, state_out, grid, err_offset)
     ]
     state_out.step = state_in.step + 1
     return launches if record_cmd else None

@@ -25,7 +25,7 @@ from .state import make_state
 
 class _Rollout(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, model, observe, checkpoint_every, x0, v0, C0, F0, actuation, E):  # noqa: D401
+    def forward(ctx, model, observe, engine, x0, v0, C0, F0, actuation, E):
         if E is not None:
             model = dataclasses.replace(
                 model,
@@ -49,7 +49,7 @@ class _Rollout(torch.autograd.Function):
             device=model.device,
             requires_grad=True,
         )
-        roll = CheckpointedRollout(model, checkpoint_every=checkpoint_every)
+        roll = engine if E is None else CheckpointedRollout(model, engine.checkpoint_every)
         obs = roll.forward(state0, act, observe=observe)
         ctx.roll = roll
         ctx.observe = observe
@@ -91,6 +91,7 @@ def simulate(
     E: torch.Tensor | None = None,
     observe: Sequence[int] | None = None,
     checkpoint_every: int | None = None,
+    engine: CheckpointedRollout | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Differentiable rollout of ``T = actuation.shape[0]`` steps.
 
@@ -102,7 +103,10 @@ def simulate(
         C0, F0: (P, d, d) initial affine velocity and deformation gradient (default 0 and I).
         E: (P,) Young's moduli (Pa) to differentiate with respect to.
         observe: step indices to return (0 = initial state); default ``[T]``.
-        checkpoint_every: segment length (default: memory-optimal, see `CheckpointedRollout`).
+        checkpoint_every: segment length (default: see `default_checkpoint_every`).
+        engine: a `CheckpointedRollout` of ``model`` to reuse across calls (an optimisation
+            loop should pass one: it keeps its buffers and recorded launches). It must not be
+            shared by two calls whose backward passes are both still pending.
 
     Returns:
         ``(x, v, C, F)`` at the observed steps, shapes (K, P, d) and (K, P, d, d).
@@ -118,4 +122,8 @@ def simulate(
         C0 = x0.new_zeros(P, d, d)
     if F0 is None:
         F0 = torch.eye(d, dtype=x0.dtype, device=x0.device).expand(P, d, d).contiguous()
-    return _Rollout.apply(model, observe, checkpoint_every, x0, v0, C0, F0, actuation, E)
+    if engine is None:
+        engine = CheckpointedRollout(model, checkpoint_every=checkpoint_every)
+    elif engine.model is not model:
+        raise ValueError("engine was built for a different model")
+    return _Rollout.apply(model, observe, engine, x0, v0, C0, F0, actuation, E)

@@ -173,3 +173,39 @@ def test_torch_bridge_gradient_and_optimizer():
         loss.backward()
         opt.step()
     assert float(loss_fn().detach()) < 0.5 * first
+
+
+def test_torch_controller_inside_rollout_gets_exact_gradients():
+    """A torch MLP reads the state every 10 steps and sets the actuation: the gradient of a loss
+    on the final state w.r.t. a controller weight matches central finite differences."""
+    model, state0 = block_scene(2, dt=2e-4)
+    s = state0.numpy()
+    x0, v0 = torch.tensor(s["x"]), torch.tensor(s["v"])
+    torch.manual_seed(0)
+    ctrl = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 2))
+    ctrl = ctrl.double()
+    centre = x0.mean(0)
+
+    def loss_fn():
+        x, v, C, F = x0, v0, None, None
+        for _ in range(4):
+            obs = torch.cat([(x.mean(0) - centre) * 100.0, v.mean(0)])
+            act = ctrl(obs).reshape(1, 1, 2).expand(10, 1, 2)
+            xs, vs, Cs, Fs = simulate(model, x, v, act, C0=C, F0=F)
+            x, v, C, F = xs[-1], vs[-1], Cs[-1], Fs[-1]
+        return x[:, 0].std(unbiased=False) + 0.3 * x[:, 1].std(unbiased=False)
+
+    loss = loss_fn()
+    loss.backward()
+    weight = ctrl[2].weight
+    ad = float(weight.grad[1, 3])
+    with torch.no_grad():
+        w0 = float(weight[1, 3])
+        weight[1, 3] = w0 + EPS
+        up = float(loss_fn())
+        weight[1, 3] = w0 - EPS
+        down = float(loss_fn())
+        weight[1, 3] = w0
+    fd = (up - down) / (2 * EPS)
+    assert abs(fd) > 1e-10
+    assert _rel(fd, ad) < 1e-4

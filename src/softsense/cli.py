@@ -43,7 +43,7 @@ def _add_bench(sub) -> None:
     s.add_argument("--dim", type=int, choices=(2, 3), default=2)
     s.add_argument("--steps", type=int, default=200, help="forward steps timed")
     s.add_argument("--backward-steps", type=int, default=100, help="steps differentiated")
-    s.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
+    s.add_argument("--repeats", type=int, default=5, help="timed repeats (best is kept)")
     s.add_argument("--no-peer", action="store_true", help="skip the Taichi peer")
     s.add_argument("--device", default=None)
     s.add_argument("--json", action="store_true", help="print one JSON object")

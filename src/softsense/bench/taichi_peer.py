@@ -22,8 +22,11 @@ Taichi is imported lazily: importing this module never prints the Taichi banner 
 Taichi is missing; :func:`available` reports whether it can be used.
 """
 
+import contextlib
 import functools
 import math
+import os
+import sys
 import time
 from typing import Any
 
@@ -42,10 +45,26 @@ _TINY_MASS = 1e-37
 _NO_ERROR = np.iinfo(np.int64).max
 
 
+@contextlib.contextmanager
+def _stdout_to_stderr():
+    """Send file descriptor 1 to stderr: Taichi prints its banner on stdout at import and
+    init, which would corrupt ``softsense bench sim --json``."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def available() -> bool:
     """Return True if ``import taichi`` works in this environment."""
     try:
-        import taichi  # noqa: F401
+        with _stdout_to_stderr():
+            import taichi  # noqa: F401
     except (ImportError, OSError):  # pragma: no cover - depends on the environment
         return False
     return True
@@ -57,10 +76,11 @@ def _fresh_taichi() -> Any:
     Every :func:`run_peer` call starts from a reset runtime, so scenes of different dimension or
     size can be run one after the other in the same process without stale fields or kernels.
     """
-    import taichi as ti
+    with _stdout_to_stderr():
+        import taichi as ti
 
-    ti.reset()  # no-op before the first ti.init; drops fields/kernels of a previous call
-    ti.init(arch=ti.cpu, default_fp=ti.f32, default_ip=ti.i32, log_level=ti.WARN)
+        ti.reset()  # no-op before the first ti.init; drops fields/kernels of a previous call
+        ti.init(arch=ti.cpu, default_fp=ti.f32, default_ip=ti.i32, log_level=ti.WARN)
     return ti
 
 

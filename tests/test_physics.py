@@ -185,3 +185,27 @@ def test_rest_state_is_stress_free_and_rotation_invariant(material):
     state.F.assign(np.broadcast_to(R, (model.num_particles, 3, 3)))
     final = rollout(model, state, steps=20)
     assert np.abs(final.v.numpy()).max() < 1e-9
+
+
+def test_two_materials_share_one_grid():
+    """A soft block dropped on a 25x stiffer one comes to rest on it: the bodies interact only
+    through the shared grid, so the soft one deforms more and neither passes the other.
+
+    Grid-based contact acts wherever the two bodies' 3-node stencils overlap, so at rest the
+    outermost particle rows sit about 1.5 cells apart (measured 1.4 cells at res 32, 1.8 at 64);
+    we require 0 < gap < 2.5 cells: separated, yet supported."""
+    b = ModelBuilder(dim=2, res=32, friction=0.8)
+    g0 = b.ground_height
+    stiff = b.add_box((0.3, g0), (0.6, g0 + 0.1), E=5e5)
+    soft = b.add_box((0.35, g0 + 0.14), (0.55, g0 + 0.24), E=2e4)
+    model, state = b.finalize(precision="float32")
+    x0 = state.x.numpy()
+    gap0 = x0[soft, 1].min() - x0[stiff, 1].max()
+    final = rollout(model, state, steps=int(1.0 / model.dt))
+    x, v, F = final.x.numpy(), final.v.numpy(), final.F.numpy()
+    gap = x[soft, 1].min() - x[stiff, 1].max()
+    assert 0 < gap < 2.5 * model.dx
+    assert gap < gap0 - 0.25 * model.dx  # it did come down onto the stiff block
+    assert np.abs(v[soft]).max() < 0.01  # and rests there
+    strain = np.abs(np.einsum("pki,pkj->pij", F, F) - np.eye(2)).max(axis=(1, 2))
+    assert np.median(strain[soft]) > 3 * np.median(strain[stiff])

@@ -207,5 +207,7 @@ def test_two_materials_share_one_grid():
     assert 0 < gap < 2.5 * model.dx
     assert gap < gap0 - 0.25 * model.dx  # it did come down onto the stiff block
     assert np.abs(v[soft]).max() < 0.01  # and rests there
-    strain = np.abs(np.einsum("pki,pkj->pij", F, F) - np.eye(2)).max(axis=(1, 2))
-    assert np.median(strain[soft]) > 3 * np.median(strain[stiff])
+    # Vertical compression under the load: about rho g h / (2E) = 2.5% for the soft block on
+    # top and rho g (h/2 + load) / E = 0.2% for the stiff one below it.
+    compression = 1.0 - F[:, 1, 1]
+    assert compression[soft].mean() > 3 * compression[stiff].mean() > 0

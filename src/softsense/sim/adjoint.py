@@ -1,11 +1,16 @@
 """Reverse-mode gradients through long rollouts with bounded memory (checkpointing).
 
-The forward pass keeps only every k-th `State` (the checkpoints). The backward pass walks the
-segments from last to first: it restores the segment's checkpoint, re-runs the k steps under a
-`wp.Tape` (so the per-step grids of just this segment are alive), seeds the adjoint of the
-segment's last state and replays the tape backwards. Memory is therefore
-``T/k`` states plus ``k`` taped steps instead of ``T`` taped steps; the price is one extra
-forward pass. ``k = T`` is the plain full-tape gradient (used to test the checkpointing).
+The forward pass keeps only every k-th `State` (the checkpoints) and runs the last segment
+directly in the taped buffers. The backward pass walks the segments from last to first: it
+restores the segment's checkpoint, re-runs its k steps in the taped buffers (so the per-step
+grids of just this segment are alive), seeds the adjoint of the segment's last state and runs
+the adjoint kernels of the k steps in reverse. Memory is therefore ``T/k`` states plus ``k``
+taped steps instead of ``T`` taped steps; the price is at most one extra forward pass, and none
+when the whole rollout fits one segment (``k = T``, the plain full-tape gradient).
+
+The taped steps are replayed from recorded launches (`_SegmentSlots`): exactly the launches a
+`wp.Tape` would issue, without re-packing ~25 kernel arguments per launch. The tests compare
+the result against a plain `wp.Tape` over every step and against finite differences.
 
 Gradients are produced with respect to the initial state (x, v, C, F), the per-step actuation
 sequence and any per-particle model parameter whose array has ``requires_grad`` (``E``, ``nu``).
@@ -93,8 +98,9 @@ class CheckpointedRollout:
     Args:
         model: the scene. Per-particle parameters get gradients when their array has
             ``requires_grad`` (see `Model.requires_grad`).
-        checkpoint_every: segment length k; ``None`` picks the memory-optimal
-            `default_checkpoint_every`; the number of steps gives the full tape.
+        checkpoint_every: segment length k; ``None`` picks `default_checkpoint_every` (the
+            longest segment within a 256 MiB budget, at least the memory-optimal length);
+            the number of steps gives the full tape.
     """
 
     def __init__(self, model: Model, checkpoint_every: int | None = None) -> None:

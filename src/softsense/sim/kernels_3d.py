@@ -35,6 +35,8 @@ def kernels_3d(scalar) -> SimpleNamespace:
     common = common_funcs(3, scalar, polar_rotation)
     kirchhoff_stress = common.kirchhoff_stress
     stencil_weights = common.stencil_weights
+    stencil_on_grid = common.stencil_on_grid
+    all_finite = common.all_finite
 
     @wp.kernel(module="unique")
     def p2g(
@@ -66,15 +68,8 @@ def kernels_3d(scalar) -> SimpleNamespace:
         p = wp.tid()
         inv_dx = scalar(1.0) / dx
         xp = x[p] * inv_dx
-        # Every stencil node must lie on the grid: base = floor(xp - 1/2) in [0, res - 3], i.e.
-        # xp in [1/2, res - 3/2). Tested in floating point (NaN fails it too) before any cast.
-        lo = scalar(0.5)
-        hi = scalar(res) - scalar(1.5)
-        # (Past this check xp - 1/2 >= 0, so int() truncation is floor.)
-        if not (
-            xp[0] >= lo and xp[0] < hi and xp[1] >= lo and xp[1] < hi and xp[2] >= lo and xp[2] < hi
-        ):
-            if wp.isfinite(xp[0]) and wp.isfinite(xp[1]) and wp.isfinite(xp[2]):
+        if not stencil_on_grid(xp, res):
+            if all_finite(xp):
                 wp.atomic_min(err, 0, err_offset + p)
             else:
                 wp.atomic_min(err, 1, err_offset + p)
@@ -188,11 +183,7 @@ def kernels_3d(scalar) -> SimpleNamespace:
         p = wp.tid()
         inv_dx = scalar(1.0) / dx
         xp = x[p] * inv_dx
-        lo = scalar(0.5)
-        hi = scalar(res) - scalar(1.5)
-        if not (
-            xp[0] >= lo and xp[0] < hi and xp[1] >= lo and xp[1] < hi and xp[2] >= lo and xp[2] < hi
-        ):
+        if not stencil_on_grid(xp, res):
             x_out[p] = x[p]  # reported by p2g, which saw the same position
             return
         bx = int(xp[0] - scalar(0.5))

@@ -14,7 +14,7 @@ from .types import mat_type, vec_type
 
 @functools.cache
 def common_funcs(dim: int, scalar, polar_rotation) -> SimpleNamespace:
-    """``kirchhoff_stress`` and ``stencil_weights`` for ``dim`` and ``scalar``."""
+    """Stress model, B-spline weights and stencil range checks for ``dim`` and ``scalar``."""
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
 
@@ -50,4 +50,32 @@ def common_funcs(dim: int, scalar, polar_rotation) -> SimpleNamespace:
         w2 = half * wp.cw_mul(fx - vec(half), fx - vec(half))
         return wp.matrix_from_rows(w0, w1, w2)
 
-    return SimpleNamespace(kirchhoff_stress=kirchhoff_stress, stencil_weights=stencil_weights)
+    @wp.func
+    def stencil_on_grid(xp: vec, res: int) -> bool:
+        """True when the 3^d stencil of grid-space position ``xp = x / dx`` lies on the grid:
+        base = floor(xp - 1/2) in [0, res - 3], i.e. xp in [1/2, res - 3/2) on every axis.
+
+        Tested in floating point (NaN fails it too) so no position is cast to an integer before
+        it is known to be in range; past it, ``int(xp - 1/2)`` truncation equals floor.
+        """
+        hi = scalar(res) - scalar(1.5)
+        ok = True
+        for a in range(dim):
+            if not (xp[a] >= scalar(0.5) and xp[a] < hi):
+                ok = False
+        return ok
+
+    @wp.func
+    def all_finite(xp: vec) -> bool:
+        ok = True
+        for a in range(dim):
+            if not wp.isfinite(xp[a]):
+                ok = False
+        return ok
+
+    return SimpleNamespace(
+        kirchhoff_stress=kirchhoff_stress,
+        stencil_weights=stencil_weights,
+        stencil_on_grid=stencil_on_grid,
+        all_finite=all_finite,
+    )

@@ -1,5 +1,31 @@
-"""Soft robots built from primitives (the full morphology library is being built in issue 3)."""
+"""Soft robots built from primitives: the paper's seven morphologies, grasp objects, and
+user-defined robots.
 
+`RobotBuilder` samples regions (shapes with actuator groups, fibers, materials, clamps) into
+a `Robot`; `Robot.finalize()` places it in a simulation `Model`.
+"""
+
+from .builder import Material, Region, Robot, RobotBuilder
 from .demo import crawler2d, periodic_actuation
+from .library import ARMS, LEGGED, ROBOTS, make_robot
+from .shapes import Ball, Box, Polygon, Rotated, Shape, TriangleMesh, Union
 
-__all__ = ["crawler2d", "periodic_actuation"]
+__all__ = [
+    "ARMS",
+    "LEGGED",
+    "ROBOTS",
+    "Ball",
+    "Box",
+    "Material",
+    "Polygon",
+    "Region",
+    "Robot",
+    "RobotBuilder",
+    "Rotated",
+    "Shape",
+    "TriangleMesh",
+    "Union",
+    "crawler2d",
+    "make_robot",
+    "periodic_actuation",
+]

@@ -69,10 +69,22 @@ def project(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([u, v], axis=1), depth
 
 
+def view_box(
+    x: np.ndarray, margin: float = 0.15, min_size: float = 0.0
+) -> tuple[np.ndarray, float]:
+    """A square view (lower-left corner, edge length in projected metres) framing positions
+    ``x`` (P, d) with a relative ``margin`` on every side."""
+    uv, _ = project(x)
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    size = max(float(np.max(hi - lo)) * (1 + 2 * margin), min_size, 1e-6)
+    centre = (lo + hi) / 2
+    return centre - size / 2, size
+
+
 def render_frame(
     x: np.ndarray,
     colors: np.ndarray,
-    domain: float,
+    view: tuple[np.ndarray, float] | float,
     size: int = 256,
     ground: float | None = None,
     radius: int = 1,
@@ -82,16 +94,21 @@ def render_frame(
 
     Args:
         colors: (P, 3) uint8 per-particle colours.
-        domain: edge length of the shown square (m), starting at the origin.
+        view: ``(lower_left (2,), edge)`` of the shown square in projected metres (see
+            `view_box`), or a single number ``L`` for the square ``[0, L]^2``.
         ground: height of the ground line (m), drawn when given.
         radius: disc radius in pixels.
-        markers: optional indices of particles to draw large with a black ring (sensors).
+        markers: optional indices of particles drawn as yellow discs with a black ring
+            (sensor positions).
     """
+    if np.isscalar(view):
+        view = (np.zeros(2), float(view) * (1.35 if x.shape[1] == 3 else 1.0))
+    lo, edge = view
     img = np.empty((size, size, 3), np.uint8)
     img[:] = BACKGROUND
     uv, depth = project(x)
-    scale = size / (domain * (1.35 if x.shape[1] == 3 else 1.0))
-    px = (uv * scale).astype(np.int64)
+    scale = size / edge
+    px = np.floor((uv - lo) * scale).astype(np.int64)
     col = px[:, 0]
     row = size - 1 - px[:, 1]
     shade = (1.0 - 0.45 * depth)[:, None]
@@ -99,10 +116,16 @@ def render_frame(
     # Draw far particles first so near ones cover them.
     order = np.argsort(-depth, kind="stable")
     if ground is not None:
-        g = size - 1 - int(ground * scale)
-        if 0 <= g < size:
+        g = size - 1 - int(np.floor((ground - lo[1]) * scale))
+        if g < size:
+            g = max(g, 0)
             img[g:, :] = (0.6 * BACKGROUND + 0.4 * GROUND_COLOR).astype(np.uint8)
             img[g, :] = GROUND_COLOR
+            # Tick marks every 10 cm, so motion stays visible when the view follows the robot.
+            first = np.ceil(lo[0] / 0.1) * 0.1
+            for tick in np.arange(first, lo[0] + edge, 0.1):
+                c = int(np.floor((tick - lo[0]) * scale))
+                img[g : min(size, g + max(3, size // 64)), max(c, 0) : c + 1] = GROUND_COLOR
     for dr in range(-radius, radius + 1):
         for dc in range(-radius, radius + 1):
             if dr * dr + dc * dc > radius * radius + radius:

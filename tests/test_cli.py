@@ -52,3 +52,94 @@ def test_bench_sim_json(capsys):
 def test_bad_input_gives_clean_error(capsys):
     assert main(["demo", "--out", "/tmp/x", "--res", "4"]) == 2
     assert "res (grid nodes per axis) must be >= 8" in capsys.readouterr().err
+
+
+def test_robots_lists_the_library(capsys):
+    assert main(["robots", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    names = [r["name"] for r in rows]
+    assert names == [
+        "biped2d",
+        "arm2d",
+        "elephant2d",
+        "gripper2d",
+        "arm3d",
+        "quadruped3d",
+        "hexapod3d",
+    ]
+    assert all(r["particles"] > 400 and r["actuator_groups"] >= 4 for r in rows)
+    assert main(["robots"]) == 0
+    assert "quadruped3d" in capsys.readouterr().out
+
+
+def test_show_writes_a_picture_with_candidates(tmp_path, capsys):
+    out = tmp_path / "arm.png"
+    assert main(["show", "arm2d", "--out", str(out), "--candidates", "50", "--size", "256"]) == 0
+    img = iio.imread(out)
+    assert img.shape[:2] == (256, 256)
+    # Candidate markers are yellow (255, 230, 0); the arm's actuator groups are coloured.
+    yellow = np.all(img[..., :3] == (255, 230, 0), axis=-1)
+    assert 50 <= yellow.sum() <= 50 * 25
+    assert "50 candidate sensors" in capsys.readouterr().out
+
+
+def test_show_3d_robot(tmp_path):
+    out = tmp_path / "hexapod.png"
+    assert main(["show", "hexapod3d", "--out", str(out), "--size", "128"]) == 0
+    assert iio.imread(out).std() > 1.0
+
+
+def test_simulate_writes_video_and_summary(tmp_path, capsys):
+    out = tmp_path / "biped.gif"
+    assert (
+        main(
+            [
+                "simulate",
+                "biped2d",
+                "--steps",
+                "400",
+                "--out",
+                str(out),
+                "--fps",
+                "100",
+                "--size",
+                "128",
+            ]
+        )
+        == 0
+    )
+    frames = iio.imread(out)
+    assert frames.shape[0] >= 4 and not np.array_equal(frames[0], frames[-1])
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["robot"] == "biped2d" and summary["steps"] == 400
+    assert summary["max_abs_green_strain"] > 0 and summary["wall_time_s"] > 0
+    assert np.isfinite(summary["distance_travelled_m"])
+
+
+def test_simulate_unknown_robot_is_a_clean_error(capsys):
+    assert main(["simulate", "octopus", "--steps", "5"]) == 2
+    assert "unknown robot 'octopus'" in capsys.readouterr().err
+
+
+def test_simulate_writes_mp4(tmp_path):
+    out = tmp_path / "arm.mp4"
+    assert (
+        main(
+            [
+                "simulate",
+                "arm2d",
+                "--steps",
+                "300",
+                "--out",
+                str(out),
+                "--fps",
+                "100",
+                "--size",
+                "96",
+            ]
+        )
+        == 0
+    )
+    frames = iio.imread(out)
+    assert frames.shape[0] >= 2 and frames.shape[1:3] == (96, 96)
+    assert frames.std() > 1.0

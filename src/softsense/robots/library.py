@@ -86,32 +86,33 @@ def arm2d(
 
 
 def elephant2d(
-    body_length: float = 0.3,
+    body_length: float = 0.26,
     body_height: float = 0.1,
     leg_length: float = 0.1,
     leg_width: float = 0.07,
-    trunk_length: float = 0.18,
+    head_length: float = 0.06,
+    trunk_length: float = 0.1,
     trunk_width: float = 0.05,
     E: float = 5e4,
     spacing: float = SPACING_2D,
 ) -> Robot:
-    """An elephant: body, two legs and a long trunk hanging from the front (+x) end.
+    """An elephant: a body on two legs, a head in front (+x) and a trunk hanging from it.
 
     Groups 0-3: rear/front legs (left/right halves, as in `biped2d`); groups 4-7: the trunk's
-    upper and lower segments, each with left/right muscles. The legs walk towards -x while the
-    trunk swings.
+    upper and lower segments, each with left/right muscles. The legs walk while the trunk
+    swings; the trunk ends above the ground.
     """
     rb = RobotBuilder("elephant2d", 2, spacing, Material(E=E), frequency=4.0, amplitude=0.5)
     y_body = leg_length
     rb.add(Box((0, y_body), (body_length, y_body + body_height)))
+    head_bottom = y_body + 0.3 * body_height
+    rb.add(Box((body_length, head_bottom), (body_length + head_length, y_body + body_height)))
     _split_leg_2d(rb, 0.0, leg_width, leg_length, 0.0, (0, 1))
-    _split_leg_2d(rb, body_length - leg_width - trunk_width, leg_width, leg_length, 0.0, (2, 3))
-    # The trunk hangs from the front of the body down to just above the ground.
-    x_t = body_length - trunk_width
-    top = y_body + body_height / 2
-    bottom = max(top - trunk_length, 0.02)
-    mid = (top + bottom) / 2
-    _split_leg_2d(rb, x_t, trunk_width, top - mid, mid, (4, 5))
+    _split_leg_2d(rb, body_length - leg_width, leg_width, leg_length, 0.0, (2, 3))
+    x_t = body_length + head_length - trunk_width
+    bottom = max(head_bottom - trunk_length, 0.3 * leg_length)
+    mid = (head_bottom + bottom) / 2
+    _split_leg_2d(rb, x_t, trunk_width, head_bottom - mid, mid, (4, 5))
     _split_leg_2d(rb, x_t, trunk_width, mid - bottom, bottom, (6, 7))
     phases = [PI / 2, 3 * PI / 2, 0.0, PI, 0.0, PI, PI / 2, 3 * PI / 2]
     return rb.build(phases=phases, meta=dict(body_length=body_length, trunk_length=trunk_length))

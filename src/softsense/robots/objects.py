@@ -25,8 +25,8 @@ def grasp_object(
     density: float = 500.0,
     spacing: float = 1.0 / 256,
 ) -> Robot:
-    """A 2D object of ``kind`` with edge length (or diameter) ``size`` (m) centred at ``center``
-    (m, domain coordinates) and Young's modulus ``E`` (Pa; the paper varies it from 1 to 1e4
+    """A 2D object of ``kind`` with edge length (or diameter) ``size`` (m) whose bounding box is
+    centred at ``center`` (m, domain coordinates) and Young's modulus ``E`` (Pa; the paper varies it from 1 to 1e4
     for the stiffness regression task).
 
     ``square``: axis-aligned square; ``diamond``: the square rotated by 45 degrees;
@@ -40,14 +40,13 @@ def grasp_object(
     if c.shape != (2,):
         raise ValueError(f"object center must be (x, y), got {center}")
     half = size / 2
+    tri_h = np.sqrt(3) / 2  # height of the equilateral triangle, in units of its edge
     square = Box(c - half, c + half)
     shape = {
         "square": square,
         "diamond": Rotated(square, np.pi / 4, c),
         "triangle": Polygon(
-            c
-            + size
-            * np.array([[-0.5, -np.sqrt(3) / 6], [0.5, -np.sqrt(3) / 6], [0, np.sqrt(3) / 3]])
+            c + size * np.array([[-0.5, -tri_h / 2], [0.5, -tri_h / 2], [0, tri_h / 2]])
         ),
         "ball": Ball(c, half),
     }[kind]

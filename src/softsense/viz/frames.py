@@ -148,7 +148,8 @@ def render_frame(
 def write_video(path: str | Path, frames: Sequence[np.ndarray], fps: int = 25) -> Path:
     """Write frames to ``path`` (.gif or .mp4, by extension) and return the path.
 
-    MP4 needs the ``imageio[ffmpeg]`` plugin; GIF works with the default Pillow plugin.
+    MP4 goes through imageio-ffmpeg (a dependency), GIF through Pillow. MP4 frames are padded
+    to even sizes for H.264.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -158,7 +159,8 @@ def write_video(path: str | Path, frames: Sequence[np.ndarray], fps: int = 25) -
     if path.suffix.lower() == ".gif":
         iio.imwrite(path, stack, duration=1000.0 / fps, loop=0)
     elif path.suffix.lower() == ".mp4":
-        iio.imwrite(path, stack, fps=fps, codec="libx264")
+        pad = ((0, 0), (0, stack.shape[1] % 2), (0, stack.shape[2] % 2), (0, 0))
+        iio.imwrite(path, np.pad(stack, pad, mode="edge"), fps=fps, codec="libx264")
     else:
         raise ValueError(f"unsupported video format {path.suffix!r}: use .gif or .mp4")
     return path

@@ -10,6 +10,7 @@ import numpy as np
 import warp as wp
 from tqdm import tqdm
 
+from ..sensing.strain import sensor_readings_numpy
 from ..sim import Model, State, rollout
 from .frames import render_frame
 
@@ -30,10 +31,12 @@ class Recording:
     steps: int
 
 
-def max_abs_green_strain(F: np.ndarray) -> float:
-    """max |diag(1/2 (F^T F - I))| over particles and axes; ``F`` is (P, d, d)."""
-    diag = 0.5 * (np.einsum("pki,pki->pi", F, F) - 1.0)
-    return float(np.abs(diag).max())
+def max_abs_green_strain(state: State) -> float:
+    """max |diag(1/2 (F^T F - I))| over particles and axes: the strain channels the sensors
+    read (see `softsense.sensing.strain`)."""
+    readings = sensor_readings_numpy(state.F.numpy(), state.C.numpy())
+    d = readings.shape[1] // 2  # strain channels first, then rates
+    return float(np.abs(readings[:, :d]).max())
 
 
 def record_rollout(
@@ -73,7 +76,7 @@ def record_rollout(
             x0, colors, view_at(x0), size=size, ground=model.ground_height, markers=markers
         )
     ]
-    strain = [max_abs_green_strain(state.F.numpy())]
+    strain = [max_abs_green_strain(state)]
     bar = tqdm(
         total=steps, desc=desc, unit="step", file=sys.stderr, disable=not progress, mininterval=0.5
     )
@@ -87,7 +90,7 @@ def record_rollout(
                     x, colors, view_at(x), size=size, ground=model.ground_height, markers=markers
                 )
             )
-            strain.append(max_abs_green_strain(s.F.numpy()))
+            strain.append(max_abs_green_strain(s))
 
     t0 = time.perf_counter()
     try:

@@ -143,3 +143,16 @@ def test_simulate_writes_mp4(tmp_path):
     frames = iio.imread(out)
     assert frames.shape[0] >= 2 and frames.shape[1:3] == (96, 96)
     assert frames.std() > 1.0
+
+
+def test_simulate_colours_by_a_strain_channel(tmp_path, capsys):
+    out = tmp_path / "arm.gif"
+    args = ["simulate", "arm2d", "--steps", "2000", "--out", str(out), "--fps", "20"]
+    assert main([*args, "--size", "96", "--color", "strain_yy"]) == 0
+    last = iio.imread(out)[-1].astype(int)
+    # Bending: the stretched side is drawn red, the compressed side blue.
+    red = (last[..., 0] > last[..., 2] + 60).sum()
+    blue = (last[..., 2] > last[..., 0] + 60).sum()
+    assert red > 5 and blue > 5
+    assert main(["simulate", "arm2d", "--steps", "5", "--color", "temperature"]) == 2
+    assert "unknown colour field 'temperature'" in capsys.readouterr().err

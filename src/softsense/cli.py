@@ -180,6 +180,12 @@ def _add_robot_commands(sub) -> None:
     p.add_argument("--amplitude", type=float, default=None, help="actuation amplitude override")
     p.add_argument("--fps", type=int, default=25, help="video frames per simulated second")
     p.add_argument("--size", type=int, default=384, help="video edge in pixels")
+    p.add_argument(
+        "--color",
+        default="group",
+        help="colour particles by: group (actuators), speed, or a sensor channel "
+        "(strain_xx, strain_yy, [strain_zz,] rate_xx, ...); default: %(default)s",
+    )
     p.add_argument("--device", default=None, help="warp device (default: cuda if present)")
     p.set_defaults(func=cmd_simulate)
 
@@ -283,9 +289,12 @@ def cmd_simulate(args) -> int:
 
     from .sim import as_actuation
     from .viz.frames import view_box, write_video
-    from .viz.record import record_rollout
+    from .viz.record import color_by, record_rollout
 
     robot = _load_robot(args.robot)
+    paint = color_by(args.color, robot.group, robot.dim)
+    if args.color == "group":
+        paint = _robot_colors(robot)
     model, state = robot.finalize(device=args.device)
     steps = args.steps if args.steps is not None else int(round(2.0 / model.dt))
     if steps < 1:
@@ -299,7 +308,7 @@ def cmd_simulate(args) -> int:
         model,
         state,
         act,
-        _robot_colors(robot),
+        paint,
         (lo, edge),
         fps=args.fps,
         size=args.size,

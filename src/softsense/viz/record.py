@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +44,7 @@ def record_rollout(
     model: Model,
     state: State,
     actuation: wp.array,
-    colors: np.ndarray,
+    colors: np.ndarray | Callable[[State], np.ndarray],
     view,
     fps: int = 25,
     size: int = 256,
@@ -54,9 +55,11 @@ def record_rollout(
 ) -> Recording:
     """Simulate ``actuation`` (T, S, G) from ``state``; keep a frame every 1/fps simulated s.
 
-    ``view`` is as in `render_frame`; with ``follow=True`` it slides horizontally with the
-    centre of mass (for walkers that leave the first frame).
+    ``colors``: (P, 3) uint8, or a function of the state giving them (to colour by speed or a
+    strain channel, see `color_by`). ``view`` is as in `render_frame`; with ``follow=True`` it
+    slides horizontally with the centre of mass (for walkers that leave the first frame).
     """
+    paint = colors if callable(colors) else (lambda _s: colors)
     if follow:
         lo0, edge = view
         offset = float(lo0[0] - state.x.numpy()[:, 0].mean())
@@ -73,7 +76,7 @@ def record_rollout(
     x0 = state.x.numpy()
     frames = [
         render_frame(
-            x0, colors, view_at(x0), size=size, ground=model.ground_height, markers=markers
+            x0, paint(state), view_at(x0), size=size, ground=model.ground_height, markers=markers
         )
     ]
     strain = [max_abs_green_strain(state)]
@@ -87,7 +90,7 @@ def record_rollout(
             x = s.x.numpy()
             frames.append(
                 render_frame(
-                    x, colors, view_at(x), size=size, ground=model.ground_height, markers=markers
+                    x, paint(s), view_at(x), size=size, ground=model.ground_height, markers=markers
                 )
             )
             strain.append(max_abs_green_strain(s))
@@ -98,3 +101,36 @@ def record_rollout(
     finally:
         bar.close()
     return Recording(frames, final, max(strain), time.perf_counter() - t0, steps)
+
+
+#: Fields `color_by` understands besides the sensor channels of `channel_names`.
+COLOR_FIELDS = ("group", "speed")
+
+
+def color_by(field: str, group: np.ndarray, dim: int, vmax: float | None = None):
+    """A colouring for `record_rollout`: ``"group"`` (actuator groups; fixed colours),
+    ``"speed"`` (|v|, m/s) or a sensor channel name such as ``"strain_xx"`` / ``"rate_yy"``
+    (blue negative, red positive, symmetric range ``vmax``, default 0.3 for strain and 5 1/s
+    for rates)."""
+    from ..sensing.strain import channel_names
+    from .frames import field_colors, label_colors
+
+    names = channel_names(dim)
+    if field == "group":
+        fixed = label_colors(group)
+        return lambda _s: fixed
+    if field == "speed":
+        top = 0.5 if vmax is None else vmax
+        return lambda s: field_colors(np.linalg.norm(s.v.numpy(), axis=1), 0.0, top)
+    if field in names:
+        k = names.index(field)
+        top = vmax if vmax is not None else (0.3 if field.startswith("strain") else 5.0)
+
+        def paint(s: State) -> np.ndarray:
+            values = sensor_readings_numpy(s.F.numpy(), s.C.numpy())[:, k]
+            return field_colors(values, -top, top)
+
+        return paint
+    raise ValueError(
+        f"unknown colour field {field!r}; choose from {', '.join(COLOR_FIELDS + tuple(names))}"
+    )

@@ -5,6 +5,7 @@ Subcommands:
   robots      list the robot library
   show        draw a robot with its actuator groups and candidate sensors
   simulate    simulate a robot under its default periodic actuation -> video + summary
+  data        generate / inspect / verify datasets (Zarr)
   bench sim   simulator throughput (particle-steps/s), forward and forward+backward
 """
 
@@ -339,6 +340,90 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _add_data(sub) -> None:
+    p = sub.add_parser(
+        "data",
+        help="generate, inspect and verify datasets",
+        description="Datasets stored as Zarr (one simulation per chunk).",
+    )
+    dsub = p.add_subparsers(dest="data_cmd", required=True, metavar="{generate,inspect,verify}")
+    g = dsub.add_parser(
+        "generate",
+        help="generate (or resume generating) a dataset",
+        description="Generate dataset KIND into PATH. Interrupting at any moment and running the "
+        "same command again resumes and ends with exactly the dataset an uninterrupted run "
+        "gives. Kinds: grasp-shape (4 classes: square, diamond, triangle, no object), "
+        "grasp-stiffness (ball, E log-uniform in [1, 1e4] Pa). The motion kind is not "
+        "implemented yet.",
+    )
+    g.add_argument("kind", help="grasp-shape or grasp-stiffness")
+    g.add_argument("--robot", default="gripper2d", help="robot (grasp datasets: gripper2d)")
+    g.add_argument(
+        "--profile", default="quick", help="smoke, quick or paper (default: %(default)s)"
+    )
+    g.add_argument("--out", required=True, help="store path (a folder)")
+    g.add_argument("--seed", type=int, default=0, help="base seed; item i uses (seed, i)")
+    g.add_argument("--workers", type=int, default=None, help="processes (default: CPU cores)")
+    g.set_defaults(func=cmd_data_generate)
+    i = dsub.add_parser(
+        "inspect",
+        help="summary and a picture of a dataset",
+        description="Print a JSON summary of PATH and write a picture.",
+    )
+    i.add_argument("path")
+    i.add_argument("--picture", default=None, help="PNG to write (default: PATH.png)")
+    i.set_defaults(func=cmd_data_inspect)
+    v = dsub.add_parser(
+        "verify",
+        help="check schema, shapes, finiteness and checksums",
+        description="Check PATH without modifying it; exit 1 on any problem.",
+    )
+    v.add_argument("path")
+    v.set_defaults(func=cmd_data_verify)
+
+
+def cmd_data_generate(args) -> int:
+    from .data import generate
+
+    if args.kind.startswith("grasp") and args.robot != "gripper2d":
+        raise ValueError(f"grasp datasets use the gripper2d robot, got --robot {args.robot}")
+    if args.kind == "motion":
+        print(
+            "softsense: error: the motion dataset generator is not implemented yet "
+            "(issue 4 is in progress); available: grasp-shape, grasp-stiffness",
+            file=sys.stderr,
+        )
+        return 2
+    store = generate(
+        args.kind, args.out, profile=args.profile, seed=args.seed, workers=args.workers
+    )
+    done = int(store.done_mask().sum())
+    print(f"{store.path}: {args.kind}, {done}/{store.items} items")
+    return 0
+
+
+def cmd_data_inspect(args) -> int:
+    from .data.inspect import picture, summarize
+
+    summary = summarize(args.path)
+    png = picture(args.path, args.picture or str(Path(args.path).with_suffix(".png")))
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {png}")
+    return 0
+
+
+def cmd_data_verify(args) -> int:
+    from .data import DatasetError, verify
+
+    try:
+        report = verify(args.path)
+    except DatasetError as e:
+        print(f"softsense: verify failed: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps(report, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -351,6 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_demo(sub)
     _add_robot_commands(sub)
+    _add_data(sub)
     _add_bench(sub)
     return parser
 

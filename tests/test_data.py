@@ -1,0 +1,207 @@
+"""Grasp datasets: determinism across workers, resume after kill -9, verification."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import zarr
+
+from softsense.cli import main
+from softsense.data import DatasetError, generate, open_dataset, verify
+from softsense.data.grasp import PROFILES, SHAPE_CLASSES
+
+FIELDS = ("readings", "label", "object_size", "object_offset", "object_E", "checksum", "done")
+
+
+def _arrays(path) -> dict[str, np.ndarray]:
+    store = open_dataset(path)
+    return {name: store.load(name) for name in FIELDS}
+
+
+def _tree_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+        h.update(str(f.relative_to(path)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The grasp-shape smoke dataset generated in this process, one worker."""
+    path = tmp_path_factory.mktemp("data") / "ref"
+    generate("grasp-shape", str(path), profile="smoke", workers=1, progress=False)
+    return path
+
+
+def test_smoke_grasp_shape_content(reference):
+    a = _arrays(reference)
+    prof = PROFILES["smoke"]
+    n = prof.per_class * len(SHAPE_CLASSES)
+    assert a["readings"].shape == (n, prof.frames, prof.candidates, 4)
+    assert np.all(a["done"] == 1) and np.all(np.isfinite(a["readings"]))
+    assert np.bincount(a["label"].astype(int)).tolist() == [prof.per_class] * 4
+    none = a["label"] == SHAPE_CLASSES.index("none")
+    assert np.all(a["object_size"][none] == 0)
+    lo, hi = prof.size_range
+    assert np.all((a["object_size"][~none] >= lo) & (a["object_size"][~none] <= hi))
+    # The gripper closes: its strain readings grow from the first frame to the last.
+    strain = np.abs(a["readings"][..., :2]).mean(axis=(2, 3))
+    assert np.all(strain[:, -1] > 5 * strain[:, 0])
+    assert verify(str(reference))["verified"]
+
+
+def test_identical_for_any_number_of_workers(reference, tmp_path):
+    path = tmp_path / "two"
+    generate("grasp-shape", str(path), profile="smoke", workers=2, progress=False)
+    ref, two = _arrays(reference), _arrays(path)
+    for name in FIELDS:
+        assert ref[name].tobytes() == two[name].tobytes(), name
+
+
+def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path):
+    path = tmp_path / "killed"
+    cmd = [
+        sys.executable,
+        "-m",
+        "softsense.cli",
+        "data",
+        "generate",
+        "grasp-shape",
+        "--profile",
+        "smoke",
+        "--out",
+        str(path),
+        "--workers",
+        "1",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    n = PROFILES["smoke"].per_class * len(SHAPE_CLASSES)
+    done_at_kill = None
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            done = int(np.asarray(zarr.open_group(str(path), mode="r")["done"][:]).sum())
+        except Exception:  # the store is being created
+            done = 0
+        if done >= 1:
+            os.kill(proc.pid, signal.SIGKILL)
+            done_at_kill = done
+            break
+        time.sleep(0.005)
+    proc.wait(timeout=60)
+    assert done_at_kill is not None and done_at_kill < n, "the run was not interrupted mid-way"
+    # Simulate the worst moment too: an item half written (data present, no done flag).
+    store = open_dataset(path)
+    todo = int(np.nonzero(~store.done_mask())[0][0])
+    zarr.open_group(str(path), mode="r+")["readings"][todo] = 123.0
+    with pytest.raises(DatasetError, match="not generated yet"):
+        verify(str(path))
+    assert (
+        main(
+            [
+                "data",
+                "generate",
+                "grasp-shape",
+                "--profile",
+                "smoke",
+                "--out",
+                str(path),
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
+    ref, resumed = _arrays(reference), _arrays(path)
+    for name in FIELDS:
+        assert ref[name].tobytes() == resumed[name].tobytes(), name
+
+
+def test_other_settings_never_overwrite(reference, tmp_path):
+    before = _tree_digest(reference)
+    with pytest.raises(DatasetError, match="different settings.*not changed"):
+        generate("grasp-shape", str(reference), profile="smoke", seed=1, workers=1, progress=False)
+    with pytest.raises(DatasetError, match="different kind"):
+        generate("grasp-stiffness", str(reference), profile="smoke", workers=1, progress=False)
+    assert _tree_digest(reference) == before
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "notes.txt").write_text("mine")
+    with pytest.raises(DatasetError, match="not empty"):
+        generate("grasp-shape", str(tmp_path / "junk"), profile="smoke", progress=False)
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_verify_detects_corruption_without_writing(reference, tmp_path):
+    bad = _copy(reference, tmp_path / "corrupt")
+    chunk = next(
+        p for p in sorted((bad / "readings").rglob("*")) if p.is_file() and p.name != "zarr.json"
+    )
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+    before = _tree_digest(bad)
+    with pytest.raises(DatasetError, match="unreadable|checksum mismatch"):
+        verify(str(bad))
+    assert _tree_digest(bad) == before  # verify writes nothing
+    assert main(["data", "verify", str(bad)]) == 1
+
+
+def test_verify_reports_missing_arrays_and_truncated_stores(reference, tmp_path):
+    import shutil
+
+    missing = _copy(reference, tmp_path / "missing")
+    shutil.rmtree(missing / "label")
+    with pytest.raises(DatasetError, match="array 'label' is missing"):
+        verify(str(missing))
+    truncated = _copy(reference, tmp_path / "truncated")
+    (truncated / "zarr.json").unlink()
+    with pytest.raises(DatasetError, match="not a readable Zarr store|not a softsense dataset"):
+        verify(str(truncated))
+    with pytest.raises(DatasetError, match="no such dataset"):
+        verify(str(tmp_path / "nothing"))
+
+
+def test_cli_inspect_and_stiffness_generation(tmp_path, capsys):
+    path = tmp_path / "stiff"
+    assert (
+        main(
+            [
+                "data",
+                "generate",
+                "grasp-stiffness",
+                "--profile",
+                "smoke",
+                "--out",
+                str(path),
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
+    labels = open_dataset(path).load("label")
+    assert np.all((labels >= 0) & (labels <= 4)) and np.ptp(labels) > 0.5
+    E = open_dataset(path).load("object_E")
+    np.testing.assert_allclose(np.log10(E), labels, rtol=1e-5)
+    capsys.readouterr()
+    png = tmp_path / "stiff.png"
+    assert main(["data", "inspect", str(path), "--picture", str(png)]) == 0
+    assert '"kind": "grasp-stiffness"' in capsys.readouterr().out
+    assert iio.imread(png).std() > 1.0
+    assert main(["data", "generate", "motion", "--out", str(tmp_path / "m")]) == 2

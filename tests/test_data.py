@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -18,6 +13,8 @@ import zarr
 from softsense.cli import main
 from softsense.data import DatasetError, generate, open_dataset, verify
 from softsense.data.grasp import PROFILES, SHAPE_CLASSES
+
+from .kill_helper import kill_after_first_item
 
 FIELDS = ("readings", "label", "object_size", "object_offset", "object_E", "checksum", "done")
 
@@ -70,10 +67,7 @@ def test_identical_for_any_number_of_workers(reference, tmp_path):
 
 def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path):
     path = tmp_path / "killed"
-    cmd = [
-        sys.executable,
-        "-m",
-        "softsense.cli",
+    args = [
         "data",
         "generate",
         "grasp-shape",
@@ -84,22 +78,8 @@ def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path
         "--workers",
         "1",
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     n = PROFILES["smoke"].per_class * len(SHAPE_CLASSES)
-    done_at_kill = None
-    deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:
-        try:
-            done = int(np.asarray(zarr.open_group(str(path), mode="r")["done"][:]).sum())
-        except Exception:  # the store is being created
-            done = 0
-        if done >= 1:
-            os.kill(proc.pid, signal.SIGKILL)
-            done_at_kill = done
-            break
-        time.sleep(0.005)
-    proc.wait(timeout=60)
-    assert done_at_kill is not None and done_at_kill < n, "the run was not interrupted mid-way"
+    assert kill_after_first_item(args, path) < n
     # Simulate the worst moment too: an item half written (data present, no done flag).
     store = open_dataset(path)
     todo = int(np.nonzero(~store.done_mask())[0][0])

@@ -353,11 +353,16 @@ def _add_data(sub) -> None:
         description="Generate dataset KIND into PATH. Interrupting at any moment and running the "
         "same command again resumes and ends with exactly the dataset an uninterrupted run "
         "gives. Kinds: grasp-shape (4 classes: square, diamond, triangle, no object), "
-        "grasp-stiffness (ball, E log-uniform in [1, 1e4] Pa). The motion kind is not "
-        "implemented yet.",
+        "grasp-stiffness (ball, E log-uniform in [1, 1e4] Pa), motion (gradient-based "
+        "optimisation of a sinusoid controller of --robot; every iteration of every restart "
+        "is stored).",
     )
-    g.add_argument("kind", help="grasp-shape or grasp-stiffness")
-    g.add_argument("--robot", default="gripper2d", help="robot (grasp datasets: gripper2d)")
+    g.add_argument("kind", help="motion, grasp-shape or grasp-stiffness")
+    g.add_argument(
+        "--robot",
+        default=None,
+        help="motion: the robot (biped2d, arm2d, ...); grasp: gripper2d (default)",
+    )
     g.add_argument(
         "--profile", default="quick", help="smoke, quick or paper (default: %(default)s)"
     )
@@ -385,17 +390,15 @@ def _add_data(sub) -> None:
 def cmd_data_generate(args) -> int:
     from .data import generate
 
-    if args.kind.startswith("grasp") and args.robot != "gripper2d":
+    if args.kind.startswith("grasp") and args.robot not in (None, "gripper2d"):
         raise ValueError(f"grasp datasets use the gripper2d robot, got --robot {args.robot}")
-    if args.kind == "motion":
-        print(
-            "softsense: error: the motion dataset generator is not implemented yet "
-            "(issue 4 is in progress); available: grasp-shape, grasp-stiffness",
-            file=sys.stderr,
-        )
-        return 2
     store = generate(
-        args.kind, args.out, profile=args.profile, seed=args.seed, workers=args.workers
+        args.kind,
+        args.out,
+        profile=args.profile,
+        seed=args.seed,
+        workers=args.workers,
+        robot=args.robot,
     )
     done = int(store.done_mask().sum())
     print(f"{store.path}: {args.kind}, {done}/{store.items} items")

@@ -16,10 +16,11 @@ from dataclasses import asdict
 from tqdm import tqdm
 
 from .. import __version__
-from . import grasp
+from ..robots import ROBOTS, make_robot
+from . import grasp, motion
 from .store import DatasetStore
 
-KINDS = ("grasp-shape", "grasp-stiffness")
+KINDS = ("motion", "grasp-shape", "grasp-stiffness")
 
 
 def _grasp_item(kind: str, profile: grasp.GraspProfile, params: dict):
@@ -38,19 +39,23 @@ def generate(
     workers: int | None = None,
     progress: bool = True,
     max_items: int | None = None,
+    robot: str | None = None,
 ) -> DatasetStore:
     """Generate (or finish generating) dataset ``kind`` with ``profile`` into ``out``.
 
     Args:
-        kind: ``grasp-shape`` or ``grasp-stiffness``.
+        kind: ``motion``, ``grasp-shape`` or ``grasp-stiffness``.
         workers: processes (default: one per CPU core); 1 runs in this process.
-        max_items: stop after writing this many new items (for tests of resumption).
+        max_items: (grasp) stop after writing this many new items.
+        robot: (motion) the library robot whose motions are generated.
 
     Returns:
         The open store.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown dataset kind {kind!r}; choose one of {', '.join(KINDS)}")
+    if kind == "motion":
+        return _generate_motion(out, robot, profile, seed, workers, progress)
     if profile not in grasp.PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(grasp.PROFILES)}")
     prof = grasp.PROFILES[profile]
@@ -93,6 +98,68 @@ def generate(
                     for fut in finished:
                         store.write_item(pending.pop(fut), fut.result())
                         bar.update(1)
+    finally:
+        bar.close()
+    return store
+
+
+def _generate_motion(
+    out: str, robot_name: str | None, profile: str, seed: int, workers: int | None, progress: bool
+) -> DatasetStore:
+    if robot_name not in ROBOTS or robot_name == "gripper2d":
+        choices = ", ".join(r for r in ROBOTS if r != "gripper2d")
+        raise ValueError(f"motion datasets need --robot, one of {choices}; got {robot_name!r}")
+    if profile not in motion.PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(motion.PROFILES)}")
+    prof = motion.PROFILES[profile]
+    robot = make_robot(robot_name)
+    settings = {
+        "kind": "motion",
+        "robot": robot_name,
+        "profile": asdict(prof),
+        "seed": seed,
+        "softsense": __version__,
+        "generator": "sinusoid-basis Adam v1",
+    }
+    store = DatasetStore.create_or_resume(
+        out,
+        "motion",
+        motion.item_count(prof),
+        motion.fields(robot, prof),
+        settings,
+        motion.dataset_meta(robot, prof),
+    )
+    done = store.done_mask().reshape(prof.restarts, prof.iterations)
+    todo = [r for r in range(prof.restarts) if not done[r].all()]
+    bar = tqdm(
+        total=store.items,
+        initial=int(done.sum()),
+        desc=f"motion {robot_name} ({profile})",
+        unit="rollout",
+        file=sys.stderr,
+        disable=not progress,
+    )
+    workers = min(workers or mp.cpu_count(), max(1, len(todo)))
+    try:
+        if workers <= 1:
+            for r in todo:
+                bar.update(motion.run_restart(store.path, robot_name, prof, seed, r))
+        else:
+            # Restarts are independent; each worker writes its own items (one chunk per item,
+            # so no two processes ever write the same file).
+            ctx = mp.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                pending = [
+                    pool.submit(motion.run_restart, store.path, robot_name, prof, seed, r)
+                    for r in todo
+                ]
+                while pending:
+                    finished, rest = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        fut.result()  # re-raise a worker's error here
+                    pending = list(rest)
+                    bar.n = int(store.done_mask().sum())
+                    bar.refresh()
     finally:
         bar.close()
     return store

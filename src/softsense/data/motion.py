@@ -1,0 +1,253 @@
+"""Motion (proprioception) datasets from gradient-based open-loop control optimisation.
+
+Paper Section V-B, DiffTaichi-style controllers: per actuator group g,
+``a_g(t) = tanh(sum_k W[g, k] sin(2 pi f t + 2 pi k / K) + b[g])`` with K sinusoid phases of
+the robot's frequency f. Each *restart* draws random W, b (its own seed) and runs Adam on a task
+loss through the differentiable simulator (`CheckpointedRollout`):
+
+- legged robots: walk towards +x (loss = -x of the centre of mass at the end);
+- arms: reach a target point drawn per restart (loss = squared tip-to-target distance).
+
+Every rollout of every iteration is one item of the store -- from the first, nearly random
+motions to the optimised gait -- so the motions are varied. Per frame an item holds the
+sensor readings of the N candidates, the positions and velocities of the same N particles
+(the reconstruction targets), the centre of mass and its velocity, and the time; per item its
+restart, iteration, loss and the controller parameters. The Adam state is stored too, so an
+interrupted restart resumes at its next iteration and ends with the same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import warp as wp
+
+from ..robots import ARMS, make_robot
+from ..sensing import channel_names, choose_candidates, sensor_readings
+from ..sim import as_actuation
+from ..sim.adjoint import CheckpointedRollout
+from .store import DatasetStore, Field
+
+BASIS = 4
+
+
+@dataclass(frozen=True)
+class MotionProfile:
+    """Sizes of a motion dataset: ``restarts`` random initialisations x ``iterations`` Adam
+    steps, rollouts of ``duration_s`` seconds recorded at ``frames`` frames, ``candidates``
+    sensors/targets, Adam learning rate ``lr``."""
+
+    name: str
+    restarts: int
+    iterations: int
+    duration_s: float
+    frames: int
+    candidates: int = 400
+    lr: float = 0.1
+    init_scale: float = 0.5
+
+
+PROFILES = {
+    "smoke": MotionProfile(
+        "smoke", restarts=2, iterations=2, duration_s=0.02, frames=4, candidates=32
+    ),
+    "quick": MotionProfile("quick", restarts=3, iterations=6, duration_s=0.5, frames=25),
+    "paper": MotionProfile("paper", restarts=8, iterations=20, duration_s=1.0, frames=50),
+}
+
+
+def item_count(profile: MotionProfile) -> int:
+    return profile.restarts * profile.iterations
+
+
+def fields(robot, profile: MotionProfile) -> dict[str, Field]:
+    T, N, d, G = profile.frames, profile.candidates, robot.dim, robot.num_groups
+    return {
+        "readings": Field((T, N, 2 * d), "float32"),
+        "target_x": Field((T, N, d), "float32"),
+        "target_v": Field((T, N, d), "float32"),
+        "com": Field((T, d), "float32"),
+        "com_v": Field((T, d), "float32"),
+        "time": Field((T,), "float32"),
+        "restart": Field((), "int32"),
+        "iteration": Field((), "int32"),
+        "loss": Field((), "float64"),
+        "weights": Field((G, BASIS + 1), "float64"),
+        "adam": Field((3, G, BASIS + 1), "float64"),
+    }
+
+
+def actuation_from(weights: np.ndarray, steps: int, dt: float, frequency: float):
+    """(steps, G) actuation and the (steps, K + 1) basis (sinusoids and a constant)."""
+    t = np.arange(steps)[:, None] * dt
+    phases = 2 * np.pi * np.arange(BASIS)[None, :] / BASIS
+    basis = np.concatenate([np.sin(2 * np.pi * frequency * t + phases), np.ones((steps, 1))], 1)
+    return np.tanh(basis @ weights.T), basis
+
+
+class Task:
+    """The optimisation objective on the final positions x (P, d), m: ``task(x)`` returns
+    (loss, dloss/dx). Legged robots: -(x of the centre of mass), i.e. walk towards +x. Arms:
+    squared distance of the tip (top 5% of particles) to a target drawn from ``restart_rng``
+    at 60% of the arm's height, up to ~50 degrees to either side."""
+
+    def __init__(self, robot, model, state, restart_rng):
+        self.mass = model.mass.numpy().astype(np.float64)
+        x0 = state.x.numpy().astype(np.float64)
+        self.arm = robot.name in ARMS
+        if self.arm:
+            self.tip = x0[:, 1] > np.quantile(x0[:, 1], 0.95)
+            reach = robot.extent[1] * 0.6
+            angle = restart_rng.uniform(-0.9, 0.9)  # a target to the side and below the top
+            base = x0[robot.clamped].mean(axis=0)
+            target = base.copy()
+            target[0] += reach * np.sin(angle)
+            target[1] += reach * np.cos(angle)
+            if robot.dim == 3:
+                target[2] += reach * 0.3 * restart_rng.uniform(-1, 1)
+            self.target = target
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        x = x.astype(np.float64)
+        grad = np.zeros_like(x)
+        if self.arm:
+            tip = x[self.tip].mean(axis=0)
+            diff = tip - self.target
+            grad[self.tip] = 2 * diff / self.tip.sum()
+            return float(diff @ diff), grad
+        w = self.mass / self.mass.sum()
+        grad[:, 0] = -w
+        return float(-(w @ x[:, 0])), grad
+
+
+def loss_and_gradient(roll: CheckpointedRollout, state, task, weights: np.ndarray, steps: int,
+                      frequency: float, observe: list[int]):
+    """Task loss of the controller ``weights`` (G, K + 1), its gradient dL/dW and the observed
+    states (at ``observe``; the last must be ``steps``)."""
+    model = roll.model
+    act_np, basis = actuation_from(weights, steps, model.dt, frequency)
+    act = as_actuation(model, act_np, requires_grad=True)
+    obs = roll.forward(state, act, observe=observe)
+    frames = [obs[t] for t in observe]
+    loss, dx = task(frames[-1].x.numpy())
+    grads = roll.backward({steps: {"x": dx}})
+    # Chain rule through tanh(basis @ W^T): dL/dW = ((1 - a^2) dL/da)^T basis.
+    dz = grads.actuation[:, 0, :] * (1.0 - act_np**2)
+    return loss, dz.T @ basis, frames
+
+
+def run_restart(
+    path: str,
+    robot_name: str,
+    profile: MotionProfile,
+    seed: int,
+    restart: int,
+    device: str | None = None,
+) -> int:
+    """Run (or finish) restart ``restart``, writing its items into the store at ``path``.
+
+    Item index = restart * iterations + iteration. Returns the number of items written.
+    """
+    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
+    import zarr
+
+    store = DatasetStore(zarr.open_group(path, mode="r+"), path)
+    robot = make_robot(robot_name)
+    model, state = robot.finalize(device=device)
+    cand = choose_candidates(
+        robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
+    )
+    idx = wp.array(cand.astype(np.int32), dtype=wp.int32, device=model.device)
+    rng = np.random.default_rng([seed, restart])
+    task = Task(robot, model, state, rng)
+    G = robot.num_groups
+    weights = rng.normal(0.0, profile.init_scale, size=(G, BASIS + 1))
+    adam = np.zeros((3, G, BASIS + 1))  # first moment, second moment, step count
+    done = store.done_mask()
+    first = restart * profile.iterations
+    start = 0
+    for it in range(profile.iterations):  # resume after the last finished iteration
+        if done[first + it]:
+            start = it + 1
+    if start > 0:
+        adam = np.asarray(store["adam"][first + start - 1], dtype=np.float64)
+        weights = adam_step(np.asarray(store["weights"][first + start - 1]), adam, profile.lr)
+    steps = int(round(profile.duration_s / model.dt))
+    every = max(1, steps // profile.frames)
+    steps = every * profile.frames
+    frame_steps = set(range(every, steps + 1, every))
+    roll = CheckpointedRollout(model)
+    mass = model.mass.numpy().astype(np.float64)
+    written = 0
+    for it in range(start, profile.iterations):
+        loss, g_w, frames = loss_and_gradient(roll, state, task, weights, steps,
+                                              robot.frequency, sorted(frame_steps))
+        xs = np.stack([f.x.numpy() for f in frames])
+        vs = np.stack([f.v.numpy() for f in frames])
+        adam = adam_moments(adam, g_w)
+        w_frac = mass / mass.sum()
+        store.write_item(
+            first + it,
+            {
+                "readings": np.stack([sensor_readings(f, idx).numpy() for f in frames]),
+                "target_x": xs[:, cand],
+                "target_v": vs[:, cand],
+                "com": np.einsum("p,tpd->td", w_frac, xs),
+                "com_v": np.einsum("p,tpd->td", w_frac, vs),
+                "time": np.array(sorted(frame_steps), float) * model.dt,
+                "restart": np.int32(restart),
+                "iteration": np.int32(it),
+                "loss": np.float64(loss),
+                "weights": weights,
+                "adam": adam,
+            },
+        )
+        written += 1
+        weights = adam_step(weights, adam, profile.lr)
+    return written
+
+
+def adam_moments(
+    state: np.ndarray, grad: np.ndarray, b1: float = 0.9, b2: float = 0.999
+) -> np.ndarray:
+    """Adam state ``[m, v, t]`` (each shaped like the weights; ``t`` holds the step count)
+    after gradient ``grad``."""
+    m, v, t = state
+    return np.stack([b1 * m + (1 - b1) * grad, b2 * v + (1 - b2) * grad**2, t + 1])
+
+
+def adam_step(
+    weights: np.ndarray,
+    state: np.ndarray,
+    lr: float,
+    b1: float = 0.9,
+    b2: float = 0.999,
+    eps: float = 1e-8,
+) -> np.ndarray:
+    """Weights after one bias-corrected Adam step from state ``[m, v, t]``."""
+    m, v, t = state
+    m_hat = m / (1 - b1**t)
+    v_hat = v / (1 - b2**t)
+    return weights - lr * m_hat / (np.sqrt(v_hat) + eps)
+
+
+def dataset_meta(robot, profile: MotionProfile) -> dict:
+    cand = choose_candidates(
+        robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
+    )
+    return {
+        "robot": {
+            "name": robot.name,
+            "params": robot.meta,
+            "dim": robot.dim,
+            "groups": robot.num_groups,
+            "frequency": robot.frequency,
+        },
+        "candidates": cand.tolist(),
+        "candidate_rest_positions": robot.x[cand].round(6).tolist(),
+        "channels": channel_names(robot.dim),
+        "profile": asdict(profile),
+        "controller": f"tanh(sum_k W[g,k] sin(2 pi f t + 2 pi k/{BASIS}) + b[g])",
+    }

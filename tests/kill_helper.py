@@ -1,0 +1,36 @@
+"""Start a `softsense data generate` run in a subprocess and SIGKILL it mid-way."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import zarr
+
+
+def kill_after_first_item(args: list[str], store_path, timeout: float = 180.0) -> int:
+    """Run ``softsense ARGS`` and kill -9 it as soon as one item is done; returns how many
+    items were done at the kill (the caller checks that this is fewer than all)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "softsense.cli", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + timeout
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            try:
+                done = int(np.asarray(zarr.open_group(str(store_path), mode="r")["done"][:]).sum())
+            except Exception:  # the store is still being created
+                done = 0
+            if done >= 1:
+                os.kill(proc.pid, signal.SIGKILL)
+                return done
+            time.sleep(0.005)
+        raise AssertionError("the generation finished (or hung) before it could be killed")
+    finally:
+        proc.wait(timeout=60)

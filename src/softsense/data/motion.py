@@ -121,8 +121,15 @@ class Task:
         return float(-(w @ x[:, 0])), grad
 
 
-def loss_and_gradient(roll: CheckpointedRollout, state, task, weights: np.ndarray, steps: int,
-                      frequency: float, observe: list[int]):
+def loss_and_gradient(
+    roll: CheckpointedRollout,
+    state,
+    task,
+    weights: np.ndarray,
+    steps: int,
+    frequency: float,
+    observe: list[int],
+):
     """Task loss of the controller ``weights`` (G, K + 1), its gradient dL/dW and the observed
     states (at ``observe``; the last must be ``steps``)."""
     model = roll.model
@@ -182,8 +189,9 @@ def run_restart(
     mass = model.mass.numpy().astype(np.float64)
     written = 0
     for it in range(start, profile.iterations):
-        loss, g_w, frames = loss_and_gradient(roll, state, task, weights, steps,
-                                              robot.frequency, sorted(frame_steps))
+        loss, g_w, frames = loss_and_gradient(
+            roll, state, task, weights, steps, robot.frequency, sorted(frame_steps)
+        )
         xs = np.stack([f.x.numpy() for f in frames])
         vs = np.stack([f.v.numpy() for f in frames])
         adam = adam_moments(adam, g_w)

@@ -185,3 +185,19 @@ def test_cli_inspect_and_stiffness_generation(tmp_path, capsys):
     assert '"kind": "grasp-stiffness"' in capsys.readouterr().out
     assert iio.imread(png).std() > 1.0
     assert main(["data", "generate", "motion", "--out", str(tmp_path / "m")]) == 2
+
+
+def test_generation_on_a_real_local_ray_instance(reference, tmp_path):
+    """Ray tasks give the same store as the local pool (item seeds, not worker order)."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        path = tmp_path / "ray"
+        generate("grasp-shape", str(path), profile="smoke", ray="auto", progress=False)
+        assert ray.is_initialized()
+    finally:
+        ray.shutdown()
+    ref, got = _arrays(reference), _arrays(path)
+    for name in FIELDS:
+        assert ref[name].tobytes() == got[name].tobytes(), name

@@ -369,6 +369,13 @@ def _add_data(sub) -> None:
     g.add_argument("--out", required=True, help="store path (a folder)")
     g.add_argument("--seed", type=int, default=0, help="base seed; item i uses (seed, i)")
     g.add_argument("--workers", type=int, default=None, help="processes (default: CPU cores)")
+    g.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Ray: a cluster address, 'auto' or 'local' (the store path must "
+        "be visible to every node)",
+    )
     g.set_defaults(func=cmd_data_generate)
     i = dsub.add_parser(
         "inspect",
@@ -399,6 +406,7 @@ def cmd_data_generate(args) -> int:
         seed=args.seed,
         workers=args.workers,
         robot=args.robot,
+        ray=args.ray,
     )
     done = int(store.done_mask().sum())
     print(f"{store.path}: {args.kind}, {done}/{store.items} items")

@@ -40,6 +40,7 @@ def generate(
     progress: bool = True,
     max_items: int | None = None,
     robot: str | None = None,
+    ray: str | None = None,
 ) -> DatasetStore:
     """Generate (or finish generating) dataset ``kind`` with ``profile`` into ``out``.
 
@@ -48,6 +49,9 @@ def generate(
         workers: processes (default: one per CPU core); 1 runs in this process.
         max_items: (grasp) stop after writing this many new items.
         robot: (motion) the library robot whose motions are generated.
+        ray: run the items as Ray tasks: a cluster address, ``auto`` (the running cluster, or
+            the Ray instance this process already started), or ``local`` (start one here).
+            The store path must then be visible to every node (shared or object storage).
 
     Returns:
         The open store.
@@ -55,7 +59,7 @@ def generate(
     if kind not in KINDS:
         raise ValueError(f"unknown dataset kind {kind!r}; choose one of {', '.join(KINDS)}")
     if kind == "motion":
-        return _generate_motion(out, robot, profile, seed, workers, progress)
+        return _generate_motion(out, robot, profile, seed, workers, progress, ray)
     if profile not in grasp.PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(grasp.PROFILES)}")
     prof = grasp.PROFILES[profile]
@@ -85,7 +89,13 @@ def generate(
     )
     workers = workers or mp.cpu_count()
     try:
-        if workers <= 1 or len(todo) <= 1:
+        if ray is not None:
+            for i, item in _ray_results(
+                ray, _grasp_item, {i: (kind, prof, params[i]) for i in todo}
+            ):
+                store.write_item(i, item)
+                bar.update(1)
+        elif workers <= 1 or len(todo) <= 1:
             for i in todo:
                 store.write_item(i, _grasp_item(kind, prof, params[i]))
                 bar.update(1)
@@ -103,8 +113,33 @@ def generate(
     return store
 
 
+def _ray_results(address: str, fn, jobs: dict):
+    """Run ``fn(*args)`` for every ``key: args`` of ``jobs`` as Ray tasks; yield
+    ``(key, result)`` as they finish."""
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(
+            address=None if address == "local" else address,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
+    remote = ray.remote(fn)
+    pending = {remote.remote(*args): key for key, args in jobs.items()}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            yield pending.pop(ref), ray.get(ref)
+
+
 def _generate_motion(
-    out: str, robot_name: str | None, profile: str, seed: int, workers: int | None, progress: bool
+    out: str,
+    robot_name: str | None,
+    profile: str,
+    seed: int,
+    workers: int | None,
+    progress: bool,
+    ray: str | None = None,
 ) -> DatasetStore:
     if robot_name not in ROBOTS or robot_name == "gripper2d":
         choices = ", ".join(r for r in ROBOTS if r != "gripper2d")
@@ -141,7 +176,11 @@ def _generate_motion(
     )
     workers = min(workers or mp.cpu_count(), max(1, len(todo)))
     try:
-        if workers <= 1:
+        if ray is not None:
+            jobs = {r: (store.path, robot_name, prof, seed, r) for r in todo}
+            for _, written in _ray_results(ray, motion.run_restart, jobs):
+                bar.update(written)
+        elif workers <= 1:
             for r in todo:
                 bar.update(motion.run_restart(store.path, robot_name, prof, seed, r))
         else:

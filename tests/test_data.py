@@ -14,8 +14,9 @@ from softsense.cli import main
 from softsense.data import DatasetError, generate, open_dataset, verify
 from softsense.data.grasp import PROFILES, SHAPE_CLASSES
 
-from .kill_helper import kill_after_first_item
+from .store_helpers import assert_stores_identical, kill_after_first_item
 
+SMOKE_SHAPE = ["data", "generate", "grasp-shape", "--profile", "smoke"]
 FIELDS = ("readings", "label", "object_size", "object_offset", "object_E", "checksum", "done")
 
 
@@ -60,24 +61,12 @@ def test_smoke_grasp_shape_content(reference):
 def test_identical_for_any_number_of_workers(reference, tmp_path):
     path = tmp_path / "two"
     generate("grasp-shape", str(path), profile="smoke", workers=2, progress=False)
-    ref, two = _arrays(reference), _arrays(path)
-    for name in FIELDS:
-        assert ref[name].tobytes() == two[name].tobytes(), name
+    assert_stores_identical(reference, path)
 
 
 def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path):
     path = tmp_path / "killed"
-    args = [
-        "data",
-        "generate",
-        "grasp-shape",
-        "--profile",
-        "smoke",
-        "--out",
-        str(path),
-        "--workers",
-        "1",
-    ]
+    args = [*SMOKE_SHAPE, "--out", str(path), "--workers", "1"]
     n = PROFILES["smoke"].per_class * len(SHAPE_CLASSES)
     assert kill_after_first_item(args, path) < n
     # Simulate the worst moment too: an item half written (data present, no done flag).
@@ -86,25 +75,8 @@ def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path
     zarr.open_group(str(path), mode="r+")["readings"][todo] = 123.0
     with pytest.raises(DatasetError, match="not generated yet"):
         verify(str(path))
-    assert (
-        main(
-            [
-                "data",
-                "generate",
-                "grasp-shape",
-                "--profile",
-                "smoke",
-                "--out",
-                str(path),
-                "--workers",
-                "1",
-            ]
-        )
-        == 0
-    )
-    ref, resumed = _arrays(reference), _arrays(path)
-    for name in FIELDS:
-        assert ref[name].tobytes() == resumed[name].tobytes(), name
+    assert main(args) == 0
+    assert_stores_identical(reference, path)
 
 
 def test_other_settings_never_overwrite(reference, tmp_path):
@@ -198,6 +170,4 @@ def test_generation_on_a_real_local_ray_instance(reference, tmp_path):
         assert ray.is_initialized()
     finally:
         ray.shutdown()
-    ref, got = _arrays(reference), _arrays(path)
-    for name in FIELDS:
-        assert ref[name].tobytes() == got[name].tobytes(), name
+    assert_stores_identical(reference, path)

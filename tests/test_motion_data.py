@@ -11,7 +11,7 @@ from softsense.data.motion import PROFILES, Task, loss_and_gradient
 from softsense.robots import make_robot
 from softsense.sim.adjoint import CheckpointedRollout
 
-from .kill_helper import kill_after_first_item
+from .store_helpers import assert_stores_identical, kill_after_first_item
 
 FIELDS = (
     "readings",
@@ -89,9 +89,7 @@ def test_motion_store_layout(reference):
 def test_motion_identical_for_any_number_of_workers(reference, tmp_path):
     path = tmp_path / "two"
     generate("motion", str(path), profile="smoke", robot="biped2d", workers=2, progress=False)
-    ref, two = _arrays(reference), _arrays(path)
-    for name in FIELDS:
-        assert ref[name].tobytes() == two[name].tobytes(), name
+    assert_stores_identical(reference, path)
 
 
 def test_motion_resume_after_kill_9(reference, tmp_path):
@@ -112,9 +110,7 @@ def test_motion_resume_after_kill_9(reference, tmp_path):
     prof = PROFILES["smoke"]
     assert kill_after_first_item(args, path) < prof.restarts * prof.iterations
     assert main(args) == 0
-    ref, resumed = _arrays(reference), _arrays(path)
-    for name in FIELDS:
-        assert ref[name].tobytes() == resumed[name].tobytes(), name
+    assert_stores_identical(reference, path)
 
 
 def test_motion_needs_a_locomotion_or_arm_robot(tmp_path):

@@ -1,7 +1,9 @@
-"""Generate a dataset into a store, resumably, in a local process pool.
+"""Generate a dataset into a store, resumably, in a local process pool or on Ray.
 
-Every item is computed from its own seed, in whichever worker gets it, and written by the main
-process as soon as it arrives: the store is identical for any number of workers, and a run
+Every item is computed from its own seed, in whichever worker gets it. Grasp items are
+written by the main process as soon as they arrive; a motion restart (a sequence of dependent
+optimisation iterations) runs in one worker, which writes its own items (one chunk file per
+item, so writers never collide). The store is identical for any number of workers, and a run
 that is interrupted (Ctrl-C, kill -9, power loss) continues where it stopped when the same
 command is run again.
 """

@@ -182,6 +182,16 @@ class DatasetStore:
         return np.asarray(self.group[name][:])
 
 
+def _new_array(group: zarr.Group, name: str, shape: tuple[int, ...], dtype: str) -> None:
+    """A zero-filled array chunked one item (first axis) per chunk. Zarr 3 spells it
+    ``create_array``; Zarr 2 (the newest on Python 3.10) ``zeros``."""
+    chunks = (1, *shape[1:])
+    if hasattr(group, "create_array"):
+        group.create_array(name, shape=shape, chunks=chunks, dtype=dtype, fill_value=0)
+    else:  # pragma: no cover - Zarr 2
+        group.zeros(name, shape=shape, chunks=chunks, dtype=dtype)
+
+
 def open_dataset(path: str | Path) -> DatasetStore:
     """Open an existing store read-only.
 

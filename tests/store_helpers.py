@@ -34,3 +34,14 @@ def kill_after_first_item(args: list[str], store_path, timeout: float = 180.0) -
         raise AssertionError("the generation finished (or hung) before it could be killed")
     finally:
         proc.wait(timeout=60)
+
+
+def assert_stores_identical(path_a, path_b) -> None:
+    """Every field, the checksums and the done flags of two stores are byte-identical."""
+    from softsense.data import open_dataset
+
+    a, b = open_dataset(path_a), open_dataset(path_b)
+    names = [*a.fields, "checksum", "done"]
+    assert list(a.fields) == list(b.fields)
+    for name in names:
+        assert a.load(name).tobytes() == b.load(name).tobytes(), name

@@ -7,7 +7,7 @@ import pytest
 import torch
 import warp as wp
 
-from softsense.sim import Control, Grid, as_actuation, make_state
+from softsense.sim import Control, Grid, ModelBuilder, as_actuation, make_state
 from softsense.sim.adjoint import CheckpointedRollout
 from softsense.sim.solver import launch_step
 from softsense.sim.state import empty_state_like
@@ -209,3 +209,31 @@ def test_torch_controller_inside_rollout_gets_exact_gradients():
     fd = (up - down) / (2 * EPS)
     assert abs(fd) > 1e-10
     assert _rel(fd, ad) < 1e-4
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_gradients_finite_and_exact_with_ground_contact(dim):
+    """A block resting on a frictional ground: tangential velocities are exactly zero at many
+    nodes (the 3D friction uses |v_t| = sqrt(vx^2 + vz^2), whose derivative is infinite at 0),
+    yet gradients stay finite and match finite differences."""
+    b = ModelBuilder(dim=dim, res=16, friction=0.5, dt=2e-4)
+    g0 = b.ground_height
+    lo = [0.35, g0] + [0.35] * (dim - 2)
+    hi = [0.6, g0 + 0.15] + [0.6] * (dim - 2)
+    b.add_box(lo, hi, group=0)
+    model, state0 = b.finalize(precision="float64")
+    act = 0.5 * np.ones((STEPS, 1, 1))
+    rng = np.random.default_rng(0)
+    weights = rng.normal(size=(model.num_particles, dim))
+    _, roll = _loss(model, state0, act, weights)
+    grads = roll.backward({STEPS: {"x": weights}})
+    assert np.all(np.isfinite(grads.actuation)) and np.all(np.isfinite(grads.state0["v"]))
+
+    def f(e):
+        a = act.copy()
+        a[10, 0, 0] += e
+        return _loss(model, state0, a, weights)[0]
+
+    fd = (f(EPS) - f(-EPS)) / (2 * EPS)
+    assert abs(fd) > 1e-10
+    assert _rel(fd, float(grads.actuation[10, 0, 0])) < 1e-4

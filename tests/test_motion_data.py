@@ -116,3 +116,14 @@ def test_motion_resume_after_kill_9(reference, tmp_path):
 def test_motion_needs_a_locomotion_or_arm_robot(tmp_path):
     with pytest.raises(ValueError, match="motion datasets need --robot"):
         generate("motion", str(tmp_path / "x"), profile="smoke", robot="gripper2d")
+
+
+def test_motion_3d_robot_on_the_ground_has_finite_gradients(tmp_path):
+    """Regression: 3D robots standing on the ground once produced NaN gradients (nodes with
+    ~1e-25 of a particle's mass overflowed 1/m^2 in the adjoint of the grid update)."""
+    path = tmp_path / "quad"
+    generate("motion", str(path), profile="smoke", robot="quadruped3d", workers=1, progress=False)
+    store = open_dataset(path)
+    assert store.done_mask().all()
+    assert np.all(np.isfinite(store.load("weights"))) and np.all(np.isfinite(store.load("loss")))
+    assert not np.array_equal(store.load("weights")[0], store.load("weights")[1])  # Adam moved

@@ -67,6 +67,7 @@ def bench_scene(dim: int, steps: int, precision: str = "float32", device: str | 
         "fixed": np.zeros(len(pts), np.int32),
         "actuation": act_np.astype(np.float32),
         "actuation_strength": m.actuation_strength,
+        "min_node_mass": m.min_node_mass,
     }
     return model, state, actuation, peer
 

@@ -149,6 +149,8 @@ def _sim_class() -> type:
             self.sticky = math.isinf(friction)
             self.mu_f = 0.0 if self.sticky else friction
             self.act_strength = float(scene["actuation_strength"])
+            # Nodes lighter than this are empty (as in softsense.sim; docs/physics.md).
+            self.min_mass = float(scene.get("min_node_mass", 1e-9 * float(np.min(scene["mass"]))))
             gravity = np.asarray(scene["gravity"], dtype=np.float64).reshape(dim)
             self.gravity = ti.Vector([float(g) for g in gravity], dt=ti.f32)
             # Keeps the tangential (non-vertical) velocity components at the ground.
@@ -327,7 +329,7 @@ def _sim_class() -> type:
                 m = self.grid_m[gi]
                 # v = mv / m + dt g on nodes with mass; 0 on empty or locked nodes. The max()
                 # only guards the untaken division on empty nodes.
-                free = m > 0.0 and self.grid_lock[gi] <= 0.0
+                free = m > ti.static(self.min_mass) and self.grid_lock[gi] <= 0.0
                 v_mass = self.grid_mv[gi] / ti.max(m, _TINY_MASS) + dt * self.gravity
                 v_node = ti.select(free, v_mass, zero)
                 # Frictionless walls: no outward velocity on nodes i < bound (low faces except the

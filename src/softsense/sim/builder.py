@@ -223,6 +223,7 @@ class ModelBuilder:
             fiber=wp.array(rep(p["fiber"]).astype(npdt), dtype=vt, device=device),
             fixed=arr(p["fixed"], wp.int32),
             scene=wp.array(scene, dtype=wp.int32, device=device),
+            min_node_mass=float(1e-9 * p["mass"].min()),
             meta={"particles_per_scene": n},
         )
         state = make_state(

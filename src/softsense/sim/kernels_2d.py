@@ -120,6 +120,7 @@ def kernels_2d(scalar) -> SimpleNamespace:
         grid_mv: wp.array(dtype=vec),
         grid_m: wp.array(dtype=scalar),
         grid_lock: wp.array(dtype=scalar),
+        min_mass: scalar,
         res: int,
         dx: scalar,
         dt: scalar,
@@ -133,7 +134,7 @@ def kernels_2d(scalar) -> SimpleNamespace:
         idx = wp.tid()
         m = grid_m[idx]
         v = vec()
-        if m > scalar(0.0) and grid_lock[idx] <= scalar(0.0):
+        if m > min_mass and grid_lock[idx] <= scalar(0.0):
             v = grid_mv[idx] / m + dt * gravity
             # Node coordinates only for nodes with mass (integer division is costly on CPU
             # and most nodes are empty).

@@ -122,6 +122,7 @@ def kernels_3d(scalar) -> SimpleNamespace:
         grid_mv: wp.array(dtype=vec),
         grid_m: wp.array(dtype=scalar),
         grid_lock: wp.array(dtype=scalar),
+        min_mass: scalar,
         res: int,
         dx: scalar,
         dt: scalar,
@@ -135,7 +136,7 @@ def kernels_3d(scalar) -> SimpleNamespace:
         idx = wp.tid()
         m = grid_m[idx]
         v = vec()
-        if m > scalar(0.0) and grid_lock[idx] <= scalar(0.0):
+        if m > min_mass and grid_lock[idx] <= scalar(0.0):
             v = grid_mv[idx] / m + dt * gravity
             # Node coordinates only for nodes with mass (integer division is costly on CPU
             # and most nodes are empty).
@@ -157,7 +158,9 @@ def kernels_3d(scalar) -> SimpleNamespace:
             # Ground plane with Coulomb friction.
             if scalar(j) * dx < ground_height and v[1] < scalar(0.0):
                 vn = v[1]
-                vt = wp.sqrt(v[0] * v[0] + v[2] * v[2])
+                # The tiny floor keeps the adjoint of sqrt finite where the node is at rest
+                # (v_t = 0 exactly, e.g. a body standing on the ground): d sqrt / dx at 0 is inf.
+                vt = wp.sqrt(v[0] * v[0] + v[2] * v[2] + scalar(1e-30))
                 if sticky != 0 or vt <= -friction * vn:
                     v = vec()
                 else:

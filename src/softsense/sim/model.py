@@ -42,6 +42,11 @@ class Model:
 
     Batching: ``num_scenes`` independent copies share one launch; each has its own block of
     ``res**dim`` grid nodes, so they never interact.
+
+    ``min_node_mass`` (kg): grid nodes with less mass are treated as empty. A particle exactly
+    half-way between nodes gives its outermost nodes weights ~eps^2 per axis, so in 3D a node can
+    hold 1e-25 of a particle's mass; its velocity mv/m is harmless forward, but the adjoint
+    (mv/m^2) overflows float32. The builder sets it to 1e-9 of the lightest particle's mass.
     """
 
     dim: int
@@ -66,6 +71,7 @@ class Model:
     fiber: wp.array
     fixed: wp.array
     scene: wp.array
+    min_node_mass: float = 0.0
     meta: dict = field(default_factory=dict)
 
     @property

@@ -134,6 +134,7 @@ def step_launch_specs(
                 grid.mv,
                 grid.m,
                 grid.lock,
+                s(model.min_node_mass),
                 model.res,
                 s(model.dx),
                 s(model.dt),

@@ -293,9 +293,12 @@ def cmd_simulate(args) -> int:
     from .viz.record import color_by, record_rollout
 
     robot = _load_robot(args.robot)
-    paint = color_by(args.color, robot.group, robot.dim)
-    if args.color == "group":
-        paint = _robot_colors(robot)
+    # Groups as in `show` (clamped particles dark); other fields through color_by.
+    paint = (
+        _robot_colors(robot)
+        if args.color == "group"
+        else color_by(args.color, robot.group, robot.dim)
+    )
     model, state = robot.finalize(device=args.device)
     steps = args.steps if args.steps is not None else int(round(2.0 / model.dt))
     if steps < 1:

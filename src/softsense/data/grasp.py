@@ -122,9 +122,8 @@ def simulate_item(
     candidates = choose_candidates(
         robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
     )
-    extra = []
+    builder = robot.to_builder()
     if params["shape"] != "none":
-        ground = robot.to_builder().ground_height  # only to know the ground of this grid
         obj = grasp_object(
             params["shape"],
             size=params["size"],
@@ -132,8 +131,9 @@ def simulate_item(
             E=params["E"],
         )
         # Rest it on the ground (the diamond's corner is lower than size / 2).
-        extra = [obj.translated((0.0, ground + obj.spacing / 2 - obj.x[:, 1].min()))]
-    model, state = robot.to_builder(extra=extra).finalize(device=device)
+        lift = builder.ground_height + obj.spacing / 2 - obj.x[:, 1].min()
+        obj.translated((0.0, lift)).add_to(builder, actuated=False)
+    model, state = builder.finalize(device=device)
     steps = int(round(profile.duration_s / model.dt))
     every = max(1, steps // profile.frames)
     steps = every * profile.frames

@@ -187,6 +187,7 @@ def run_restart(
     frame_steps = set(range(every, steps + 1, every))
     roll = CheckpointedRollout(model)
     mass = model.mass.numpy().astype(np.float64)
+    w_frac = mass / mass.sum()  # centre-of-mass weights
     written = 0
     for it in range(start, profile.iterations):
         loss, g_w, frames = loss_and_gradient(
@@ -195,7 +196,6 @@ def run_restart(
         xs = np.stack([f.x.numpy() for f in frames])
         vs = np.stack([f.v.numpy() for f in frames])
         adam = adam_moments(adam, g_w)
-        w_frac = mass / mass.sum()
         store.write_item(
             first + it,
             {

@@ -150,12 +150,15 @@ class Robot:
         if origin is None:  # centred over the domain's floor, standing on the ground
             origin = np.full(self.dim, domain_size / 2) - np.ptp(self.x, axis=0) / 2
             origin[1] = b.ground_height
-        self._add_to(b, self.x + np.asarray(origin, float), keep_groups=True)
+        self.add_to(b, self.x + np.asarray(origin, float))
         for body in extra:
-            body._add_to(b, body.x, keep_groups=False)
+            body.add_to(b, actuated=False)
         return b
 
-    def _add_to(self, b: ModelBuilder, x: np.ndarray, keep_groups: bool) -> None:
+    def add_to(self, b: ModelBuilder, x: np.ndarray | None = None, actuated: bool = True) -> None:
+        """Add this robot's particles to ``b`` at positions ``x`` (default: its own ``x``,
+        i.e. already in domain coordinates); ``actuated=False`` makes them passive."""
+        x = self.x if x is None else x
         vol = self.spacing**self.dim
         for model in np.unique(self.material_model):
             sel = self.material_model == model
@@ -166,7 +169,7 @@ class Robot:
                 E=self.E[sel],
                 nu=self.nu[sel],
                 material=str(model),
-                group=self.group[sel] if keep_groups else -1,
+                group=self.group[sel] if actuated else -1,
                 fiber=self.fiber[sel],
                 fixed=self.clamped[sel].astype(np.int32),
             )

@@ -32,6 +32,7 @@ from .solver import (
     check_control,
     check_errors,
     check_state_finite,
+    launch_step,
     step_launch_specs,
 )
 from .state import Control, State, empty_state_like
@@ -289,17 +290,14 @@ class _SegmentSlots:
                 model, self.states[j], Control(act_row), self.states[j + 1], self.grids[j]
             )
             self._forward.append(
-                [
-                    wp.launch(
-                        sp.kernel,
-                        dim=sp.dim,
-                        inputs=sp.inputs,
-                        outputs=sp.outputs,
-                        device=dev,
-                        record_cmd=True,
-                    )
-                    for sp in specs
-                ]
+                launch_step(
+                    model,
+                    self.states[j],
+                    Control(act_row),
+                    self.states[j + 1],
+                    self.grids[j],
+                    record_cmd=True,
+                )
             )
             self._adjoint.append(
                 [

@@ -1,7 +1,5 @@
-"""Algorithm 1 mechanics: stopping rule, rounding to exactly tau sensors, theta log, JSON.
-
-(The planted-problem test of issue 5 -- recover the informative sensors and beat random --
-is not here yet: see the issue note.)"""
+"""Algorithm 1: the planted problem (recover the informative sensors with exactly tau and beat
+random), stopping rule, rounding to exactly tau sensors, theta log, resume, JSON."""
 
 from __future__ import annotations
 
@@ -12,8 +10,14 @@ import pytest
 import torch
 from torch import nn
 
-from softsense.models import SparseSensorSelection
-from softsense.placement import CoLearningConfig, Placement, co_learn
+from softsense.models import PSFE, SparseSensorSelection
+from softsense.placement import (
+    CoLearner,
+    CoLearningConfig,
+    Placement,
+    co_learn,
+    round_to_budget,
+)
 
 
 class _Only(nn.Module):
@@ -76,3 +80,117 @@ def test_placement_json_roundtrip_and_errors(tmp_path):
     (tmp_path / "hand.json").write_text(json.dumps({"indices": [0, 2], "budget": 2}))
     with pytest.raises(ValueError, match="lacks strategy"):
         Placement.load(tmp_path / "hand.json")
+
+
+# -- the planted problem ------------------------------------------------------------------
+# 40 candidates with i.i.d. readings; the target depends on sensors 3, 17 and 29 only. A
+# placement method must find exactly those with tau = 3 -- a random placement of 3 contains
+# all three with probability 1 / C(40, 3) = 1 / 9880.
+PLANTED_N, PLANTED = 40, (3, 17, 29)
+
+
+def _planted(seed: int, frames: int):
+    g = np.random.default_rng(seed)
+    r = g.normal(size=(frames, PLANTED_N, 4)).astype(np.float32)
+    y = r[:, 3, 0] - 1.5 * r[:, 17, 0] + 2.0 * r[:, 29, 0]
+    rest = np.random.default_rng(100).uniform(-1, 1, size=(PLANTED_N, 2)).astype(np.float32)
+    pts = np.concatenate([r, np.broadcast_to(rest, (frames, PLANTED_N, 2))], axis=-1)
+    return torch.from_numpy(pts), torch.from_numpy(y)
+
+
+class _Regressor(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.psfe = PSFE(PLANTED_N, 2, hidden=(64, 64), features=64)
+        self.select = self.psfe.select
+        self.head = nn.Sequential(nn.Linear(64, 64), nn.ReLU(), nn.Linear(64, 1))
+
+    def forward(self, pts, mask=None):
+        return self.head(self.psfe(pts, mask)).squeeze(-1)
+
+
+def _mse(model, batch):
+    return torch.mean((model(batch[0]) - batch[1]) ** 2)
+
+
+def _batches(pts, y, size=100):
+    perm = torch.randperm(len(pts))
+    return [(pts[perm[i : i + size]], y[perm[i : i + size]]) for i in range(0, len(pts), size)]
+
+
+def _relative_test_error(model, pts, y) -> float:
+    model.eval()
+    with torch.no_grad():
+        return float(torch.mean((model(pts) - y) ** 2) / y.var())
+
+
+def test_planted_sensors_are_recovered_with_exactly_tau_and_beat_random():
+    torch.set_num_threads(1)
+    pts, y = _planted(0, 2000)
+    test_pts, test_y = _planted(1, 500)
+    cfg = CoLearningConfig(
+        budget=3, w_s=1.0, lr=1e-3, logit_lr=0.01, warmup_epochs=20,
+        max_sparsify_epochs=300, finetune_epochs=30, seed=0,
+    )  # fmt: skip
+    torch.manual_seed(0)
+    model = _Regressor()
+    learner = CoLearner(model, _mse, cfg)
+    while not learner.done:
+        learner.epoch(_batches(pts, y))
+    res = learner.result("planted")
+    assert res.placement.indices == list(PLANTED)
+    assert res.converged  # by the paper's stopping rule, not the epoch limit
+    learned_error = _relative_test_error(model, test_pts, test_y)
+    # The same network trained as long on fixed random placements (the baseline protocol).
+    random_errors = []
+    for seed in range(3):
+        chosen = np.random.default_rng(seed).choice(PLANTED_N, 3, replace=False)
+        mask = torch.zeros(PLANTED_N)
+        mask[torch.from_numpy(chosen)] = 1.0
+        torch.manual_seed(seed)
+        baseline = _Regressor()
+        fixed = CoLearner(baseline, _mse, CoLearningConfig(budget=3, finetune_epochs=30), mask)
+        while not fixed.done:
+            fixed.epoch(_batches(pts, y))
+        random_errors.append(_relative_test_error(baseline, test_pts, test_y))
+    # Learned explains the target almost entirely; random placements miss most of it.
+    assert learned_error < 0.05
+    assert learned_error < 0.2 * min(random_errors)
+
+
+def test_resumed_co_learning_ends_with_the_numbers_of_an_uninterrupted_one():
+    pts, y = _planted(2, 300)
+    cfg = CoLearningConfig(
+        budget=3, w_s=1.0, lr=1e-3, logit_lr=0.05, warmup_epochs=2,
+        max_sparsify_epochs=6, finetune_epochs=3, seed=4,
+    )  # fmt: skip
+
+    def fresh():
+        torch.manual_seed(0)
+        return CoLearner(_Regressor(), _mse, cfg)
+
+    whole = fresh()
+    while not whole.done:
+        whole.epoch(_batches(pts, y, 50))
+    part = fresh()
+    for _ in range(5):  # stop inside phase 1 ...
+        part.epoch(_batches(pts, y, 50))
+    state = part.state_dict()
+    torch.manual_seed(123)  # ... lose the process (its RNG state) ...
+    resumed = fresh()
+    resumed.load_state_dict(state)  # ... and continue from the checkpoint
+    while not resumed.done:
+        resumed.epoch(_batches(pts, y, 50))
+    a, b = whole.result(), resumed.result()
+    assert a.placement.indices == b.placement.indices
+    np.testing.assert_array_equal(a.theta, b.theta)
+    np.testing.assert_array_equal(a.loss, b.loss)
+    np.testing.assert_array_equal(a.phase, b.phase)
+
+
+def test_round_to_budget_is_exact():
+    theta = torch.tensor([0.9, 0.6, 0.4, 0.2, 0.7, 0.1])
+    mask, padded = round_to_budget(theta, 4)  # 3 round up; the next most probable is added
+    assert mask.tolist() == [1, 1, 1, 0, 1, 0] and padded == 1
+    mask, padded = round_to_budget(theta, 2)  # 3 round up; the 2 most probable are kept
+    assert mask.tolist() == [1, 0, 0, 0, 1, 0] and padded == 0

@@ -7,7 +7,14 @@ import pytest
 
 from softsense.cli import main
 from softsense.data import generate, open_dataset, verify
-from softsense.data.motion import PROFILES, Task, loss_and_gradient
+from softsense.data.motion import (
+    PROFILES,
+    BacktrackingAdam,
+    Task,
+    adam_moments,
+    adam_step,
+    loss_and_gradient,
+)
 from softsense.robots import make_robot
 from softsense.sim.adjoint import CheckpointedRollout
 
@@ -127,3 +134,29 @@ def test_motion_3d_robot_on_the_ground_has_finite_gradients(tmp_path):
     assert store.done_mask().all()
     assert np.all(np.isfinite(store.load("weights"))) and np.all(np.isfinite(store.load("loss")))
     assert not np.array_equal(store.load("weights")[0], store.load("weights")[1])  # Adam moved
+
+
+def test_backtracking_adam_keeps_its_best_iterate_on_a_rough_loss():
+    """On a rough 1-D loss the best loss never gets worse; a worse step is taken back and
+    retried from the best iterate with half the step."""
+
+    def rough(w):  # a bowl with ripples: plain Adam at this lr overshoots into the ripples
+        return float(w[0] ** 2 + 0.3 * np.sin(25 * w[0])), 2 * w + 7.5 * np.cos(25 * w)
+
+    search = BacktrackingAdam(np.array([1.5]), lr=0.4)
+    best, rejected = [], 0
+    for _ in range(30):
+        w = search.weights
+        loss, grad = rough(w)
+        moments = adam_moments(search.moments, grad)
+        previous, scale = search.best, search.scale
+        search.update(loss, w, moments)
+        best.append(search.best[0])
+        if previous is not None and loss > previous[0]:  # rejected: half step from the best
+            assert search.best is previous and search.scale == scale / 2
+            expected = adam_step(previous[1], previous[2], 0.4 * scale / 2)
+            np.testing.assert_array_equal(search.weights, expected)
+            rejected += 1
+    assert rejected > 0  # the ripples did trip plain steps
+    assert all(b2 <= b1 for b1, b2 in zip(best, best[1:]))
+    assert best[-1] < rough(np.array([1.5]))[0] - 1.0  # and it does make progress

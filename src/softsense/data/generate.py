@@ -18,6 +18,7 @@ from dataclasses import asdict
 from tqdm import tqdm
 
 from .. import __version__
+from ..parallel import pool_results, ray_results
 from ..robots import ROBOTS, make_robot
 from . import grasp, motion
 from .store import DatasetStore
@@ -91,47 +92,17 @@ def generate(
     )
     workers = workers or mp.cpu_count()
     try:
+        jobs = {i: (kind, prof, params[i]) for i in todo}
         if ray is not None:
-            for i, item in _ray_results(
-                ray, _grasp_item, {i: (kind, prof, params[i]) for i in todo}
-            ):
-                store.write_item(i, item)
-                bar.update(1)
-        elif workers <= 1 or len(todo) <= 1:
-            for i in todo:
-                store.write_item(i, _grasp_item(kind, prof, params[i]))
-                bar.update(1)
+            results = ray_results(ray, _grasp_item, jobs)
         else:
-            ctx = mp.get_context("spawn")  # Warp and torch are not fork-safe
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                pending = {pool.submit(_grasp_item, kind, prof, params[i]): i for i in todo}
-                while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        store.write_item(pending.pop(fut), fut.result())
-                        bar.update(1)
+            results = pool_results(workers, _grasp_item, jobs)
+        for i, item in results:  # written by this process as they arrive
+            store.write_item(i, item)
+            bar.update(1)
     finally:
         bar.close()
     return store
-
-
-def _ray_results(address: str, fn, jobs: dict):
-    """Run ``fn(*args)`` for every ``key: args`` of ``jobs`` as Ray tasks; yield
-    ``(key, result)`` as they finish."""
-    import ray
-
-    if not ray.is_initialized():
-        ray.init(
-            address=None if address == "local" else address,
-            include_dashboard=False,
-            log_to_driver=False,
-        )
-    remote = ray.remote(fn)
-    pending = {remote.remote(*args): key for key, args in jobs.items()}
-    while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1)
-        for ref in ready:
-            yield pending.pop(ref), ray.get(ref)
 
 
 def _generate_motion(
@@ -156,7 +127,7 @@ def _generate_motion(
         "profile": asdict(prof),
         "seed": seed,
         "softsense": __version__,
-        "generator": "sinusoid-basis Adam v1",
+        "generator": "sinusoid-basis backtracking Adam v2",
     }
     store = DatasetStore.create_or_resume(
         out,
@@ -180,7 +151,7 @@ def _generate_motion(
     try:
         if ray is not None:
             jobs = {r: (store.path, robot_name, prof, seed, r) for r in todo}
-            for _, written in _ray_results(ray, motion.run_restart, jobs):
+            for _, written in ray_results(ray, motion.run_restart, jobs):
                 bar.update(written)
         elif workers <= 1:
             for r in todo:

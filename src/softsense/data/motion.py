@@ -171,16 +171,19 @@ def run_restart(
     task = Task(robot, model, state, rng)
     G = robot.num_groups
     weights = rng.normal(0.0, profile.init_scale, size=(G, BASIS + 1))
-    adam = np.zeros((3, G, BASIS + 1))  # first moment, second moment, step count
+    search = BacktrackingAdam(weights, profile.lr)
     done = store.done_mask()
     first = restart * profile.iterations
     start = 0
     for it in range(profile.iterations):  # resume after the last finished iteration
         if done[first + it]:
             start = it + 1
-    if start > 0:
-        adam = np.asarray(store["adam"][first + start - 1], dtype=np.float64)
-        weights = adam_step(np.asarray(store["weights"][first + start - 1]), adam, profile.lr)
+    for it in range(start):  # replay the decisions of the finished iterations from the store
+        search.update(
+            float(store["loss"][first + it]),
+            np.asarray(store["weights"][first + it]),
+            np.asarray(store["adam"][first + it]),
+        )
     steps = int(round(profile.duration_s / model.dt))
     every = max(1, steps // profile.frames)
     steps = every * profile.frames
@@ -190,12 +193,13 @@ def run_restart(
     w_frac = mass / mass.sum()  # centre-of-mass weights
     written = 0
     for it in range(start, profile.iterations):
+        weights = search.weights
         loss, g_w, frames = loss_and_gradient(
             roll, state, task, weights, steps, robot.frequency, sorted(frame_steps)
         )
         xs = np.stack([f.x.numpy() for f in frames])
         vs = np.stack([f.v.numpy() for f in frames])
-        adam = adam_moments(adam, g_w)
+        adam = adam_moments(search.moments, g_w)
         store.write_item(
             first + it,
             {
@@ -213,8 +217,41 @@ def run_restart(
             },
         )
         written += 1
-        weights = adam_step(weights, adam, profile.lr)
+        search.update(loss, weights, adam)
     return written
+
+
+class BacktrackingAdam:
+    """Adam that never loses its best iterate: the robustness the 1 s rollouts need.
+
+    Over a second of contact-rich motion the task loss is rough (distances jump by 20 cm
+    between neighbouring controllers in plain Adam at lr 0.1), so a plain Adam step often lands
+    on a worse controller and the optimisation wanders off. Here a step that made the loss worse
+    is taken back: the next controller is a step from the best one so far with half the previous
+    step size (and that step's moments); an improvement resets the step size.
+
+    ``weights`` / ``moments`` are the controller to evaluate next and the Adam state ``[m, v,
+    t]`` to fold its gradient into; `update` takes the evaluated ``loss``, the ``weights`` and
+    the state *after* folding in their gradient -- exactly what the store holds per item, so an
+    interrupted restart is replayed from the store to the same decisions.
+    """
+
+    def __init__(self, weights: np.ndarray, lr: float) -> None:
+        self.weights = np.asarray(weights, np.float64)
+        self.moments = np.zeros((3, *self.weights.shape))
+        self.lr = lr
+        self.scale = 1.0
+        self.best: tuple[float, np.ndarray, np.ndarray] | None = None
+
+    def update(self, loss: float, weights: np.ndarray, moments: np.ndarray) -> None:
+        if self.best is None or loss <= self.best[0]:
+            self.best = (loss, weights, moments)
+            self.scale = 1.0
+        else:
+            self.scale *= 0.5
+        _, best_w, best_m = self.best
+        self.weights = adam_step(best_w, best_m, self.lr * self.scale)
+        self.moments = best_m
 
 
 def adam_moments(

@@ -146,6 +146,13 @@ class PSFE(nn.Module):
                 f"points must have 3 d = {3 * self.dim} features per point, got {points.shape[-1]}"
             )
         m = self.select() if mask is None else mask  # (N,)
+        if not m.requires_grad and bool(((m == 0) | (m == 1)).all()):
+            # A hard mask that needs no gradient (fixed placement, eval): run the point MLP on
+            # the selected points only -- the same numbers as the masked mean, N / tau cheaper.
+            idx = torch.nonzero(m).flatten()
+            if len(idx) == 0:
+                return points.new_zeros(points.shape[0], self.features)
+            return self.deploy(points[:, idx])
         f = self.point_mlp(points)  # (B, N, F)
         weight = m.reshape(1, -1, 1)
         # Mean over the selected points only; the clamp guards an (unlikely) empty sample.

@@ -1,12 +1,42 @@
 """Sensor placement strategies; every one produces a `Placement`.
 
-Today: `Placement` (JSON, the human baseline's format) and the mechanics of the learned
-strategy, the paper's Algorithm 1 (`co_learn`: sparsify, round to exactly tau, fine-tune),
-tested on a toy task. Not yet shown on the planted problem of issue 5 (recover the informative
-sensors and beat random); the baselines (random, full, QR, variance, farthest point) follow.
+`Placement` (JSON, the human baseline's format); the learned strategy, the paper's
+Algorithm 1 (`CoLearner` / `co_learn`: sparsify, round to exactly tau, fine-tune; shown on a
+planted problem in the tests to recover the informative sensors and beat random). The baselines of issue 5 (`baselines`: random, full, QR via PySensors,
+variance, farthest point, manual JSON) share one interface: ``make_strategy(name).fit(
+PlacementData(...), budget, seed) -> Placement``.
 """
 
-from .learned import CoLearningConfig, CoLearningResult, co_learn
+from .baselines import (
+    STRATEGIES,
+    FarthestPointPlacement,
+    FullPlacement,
+    ManualPlacement,
+    PlacementData,
+    PlacementStrategy,
+    QRPlacement,
+    RandomPlacement,
+    VariancePlacement,
+    make_strategy,
+)
+from .learned import CoLearner, CoLearningConfig, CoLearningResult, co_learn, round_to_budget
 from .placement import Placement
 
-__all__ = ["CoLearningConfig", "CoLearningResult", "Placement", "co_learn"]
+__all__ = [
+    "STRATEGIES",
+    "CoLearner",
+    "CoLearningConfig",
+    "CoLearningResult",
+    "FarthestPointPlacement",
+    "FullPlacement",
+    "ManualPlacement",
+    "Placement",
+    "PlacementData",
+    "PlacementStrategy",
+    "QRPlacement",
+    "RandomPlacement",
+    "VariancePlacement",
+    "co_learn",
+    "make_strategy",
+    "round_to_budget",
+]

@@ -1,13 +1,23 @@
 """Algorithm 1 of the paper: co-learn the task and a placement of exactly tau sensors.
 
-Phase 1 trains every weight -- the task network and the selection logits W -- on
-``L = L_t + w_s |sum(theta) - tau| / N`` until ``sum(theta) < tau`` and
-``sum(round(theta)) <= tau``. Then theta is rounded and frozen, and phase 2 fine-tunes the task
-network with that fixed mask.
+Phases, one `CoLearner.epoch` call each epoch:
+
+- ``warmup`` (optional, not in the paper): only the task network trains; masks are still
+  sampled but W is frozen and there is no sparsity loss. Without it the sparsity term can drive
+  every theta down before the network has learnt which sensors matter (seen on the planted
+  problem in the tests).
+- ``sparsify`` (phase 1): every weight, W included, trains on
+  ``L = L_t + w_s |sum(theta) - tau| / N`` until ``sum(theta) < tau`` and
+  ``sum(round(theta)) <= tau`` (the paper's rule), or ``max_sparsify_epochs`` have passed.
+- ``finetune`` (phase 2): theta is rounded and frozen, the task network trains on.
 
 Exactly tau sensors: if rounding leaves fewer than tau sensors on (possible, since phase 1
 stops as soon as ``sum(theta) < tau``), the unselected candidates with the highest theta are
-added until there are tau -- they are the ones the training was least sure to drop.
+added until there are tau -- they are the ones the training was least sure to drop. If phase 1
+ran out of epochs with more than tau rounded on, the tau most probable are kept.
+
+A `CoLearner` has a ``state_dict`` (model, optimiser, phase, logs and torch's RNG), so an
+interrupted training resumes at the next epoch and ends with the numbers of an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -21,6 +31,8 @@ from torch import nn
 
 from .placement import Placement
 
+PHASES = ("warmup", "sparsify", "finetune", "done")
+
 
 @dataclass
 class CoLearningConfig:
@@ -30,12 +42,8 @@ class CoLearningConfig:
         budget: tau, the number of sensors to place.
         w_s: weight of the sparsifying loss.
         lr: Adam learning rate (paper: 1e-3 for proprioception, 5e-4 for tactile tasks).
-        logit_lr: learning rate of the selection logits W (default: ``lr``); a larger one
-            lets the sparsification finish in fewer epochs.
-        warmup_epochs: epochs before phase 1 in which only the task network trains (masks
-            are still sampled, W is frozen, no sparsity loss). Not in the paper: without it
-            the sparsity term can drive every theta down before the task network has learnt
-            which sensors matter (seen on the planted test problem).
+        logit_lr: learning rate of the selection logits W (default: ``lr``).
+        warmup_epochs: epochs before phase 1 in which only the task network trains.
         max_sparsify_epochs: give up phase 1 after this many epochs (then round anyway).
         finetune_epochs: epochs of phase 2.
         seed: seeds torch for the sampling of masks.
@@ -54,8 +62,9 @@ class CoLearningConfig:
 @dataclass
 class CoLearningResult:
     """The `Placement` plus the logged history: ``theta`` (epochs, N) after every epoch,
-    ``loss`` (epochs,) mean task loss per epoch, ``phase1_epochs`` and whether phase 1 met its
-    stopping rule (``converged``)."""
+    ``loss`` (epochs,) mean task loss per epoch, ``phase`` (epochs,) the phase index of each
+    epoch (0 warm-up, 1 sparsify, 2 fine-tune), ``phase1_epochs`` and whether phase 1 met its
+    stopping rule (``converged``); ``padded`` = sensors added to reach exactly tau."""
 
     placement: Placement
     theta: np.ndarray
@@ -63,20 +72,191 @@ class CoLearningResult:
     phase1_epochs: int
     converged: bool
     padded: int = 0
+    phase: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     settings: dict = field(default_factory=dict)
 
 
-def _epoch(model, batches, task_loss, opt, extra=None) -> float:
-    total, count = 0.0, 0
-    for batch in batches():
-        opt.zero_grad()
-        loss = task_loss(model, batch)
-        full = loss + (extra() if extra is not None else 0.0)
-        full.backward()
-        opt.step()
-        total += float(loss.detach())
-        count += 1
-    return total / max(count, 1)
+def round_to_budget(theta: torch.Tensor, tau: int) -> tuple[torch.Tensor, int]:
+    """Algorithm 1's rounding made exact: (N,) theta -> ((N,) 0/1 mask with tau ones, number of
+    sensors added to the rounding). See the module docstring."""
+    mask = torch.round(theta)
+    padded = int(tau - mask.sum().item())
+    if padded > 0:  # fewer than tau after rounding: add the most probable of the rest
+        order = torch.argsort(theta.masked_fill(mask > 0, -1.0), descending=True, stable=True)
+        mask[order[:padded]] = 1.0
+    elif padded < 0:  # phase 1 did not converge: keep the tau most probable
+        mask = torch.zeros_like(theta)
+        mask[torch.argsort(theta, descending=True, stable=True)[:tau]] = 1.0
+        padded = 0
+    return mask, padded
+
+
+class CoLearner:
+    """Algorithm 1 as a resumable state machine (see the module docstring).
+
+    Args:
+        model: has a `SparseSensorSelection` as ``model.select`` (e.g. through a `PSFE`).
+        task_loss: ``task_loss(model, batch) -> scalar tensor`` (L_t).
+        config: `CoLearningConfig`.
+        fixed_mask: train a *given* placement instead (N,) 0/1: the run starts in phase 2 and
+            lasts ``config.finetune_epochs`` -- how every non-learned baseline trains the same
+            network, so methods differ only in where the sensors are.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        task_loss: Callable[[nn.Module, object], torch.Tensor],
+        config: CoLearningConfig,
+        fixed_mask: torch.Tensor | None = None,
+    ) -> None:
+        self.model, self.task_loss, self.config = model, task_loss, config
+        select = model.select
+        self.n = select.logits.numel()
+        tau = config.budget
+        if not 1 <= tau <= self.n:
+            raise ValueError(
+                f"budget must lie in [1, {self.n}] (the number of candidates), got {tau}"
+            )
+        torch.manual_seed(config.seed)
+        others = [p for p in model.parameters() if p is not select.logits]
+        self.opt = torch.optim.Adam(
+            [
+                {"params": others, "lr": config.lr},
+                {"params": [select.logits], "lr": config.logit_lr or config.lr},
+            ]
+        )
+        self.thetas: list[np.ndarray] = []
+        self.losses: list[float] = []
+        self.phases: list[int] = []
+        self.phase1_epochs = 0
+        self.converged = False
+        self.padded = 0
+        self.finetuned = 0
+        if fixed_mask is not None:
+            if int(fixed_mask.sum()) != tau:
+                raise ValueError(f"fixed_mask has {int(fixed_mask.sum())} sensors, budget {tau}")
+            select.fix(fixed_mask)
+            self.phase = "finetune" if config.finetune_epochs > 0 else "done"
+        elif config.warmup_epochs > 0:
+            self.phase = "warmup"
+        else:
+            self.phase = "sparsify"
+        self._apply_phase()
+
+    # -- phases -------------------------------------------------------------------------
+    def _apply_phase(self) -> None:
+        logits = self.model.select.logits
+        logits.requires_grad_(self.phase == "sparsify")
+        if logits.grad is not None:
+            logits.grad = None
+
+    def _sparsity(self) -> torch.Tensor:
+        theta = self.model.select.theta
+        return self.config.w_s * torch.abs(theta.sum() - self.config.budget) / self.n
+
+    def _fix(self) -> None:
+        mask, self.padded = round_to_budget(self.model.select.theta.detach(), self.config.budget)
+        self.model.select.fix(mask)
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    def epoch(self, batches: Iterable) -> float:
+        """Train one epoch over ``batches`` (the training minibatches); returns the mean task
+        loss and advances the phase by Algorithm 1's rules."""
+        if self.done:
+            raise RuntimeError("co-learning is finished")
+        self.model.train()
+        sparsify = self.phase == "sparsify"
+        total, count = 0.0, 0
+        for batch in batches:
+            self.opt.zero_grad()
+            loss = self.task_loss(self.model, batch)
+            (loss + self._sparsity() if sparsify else loss).backward()
+            self.opt.step()
+            total += float(loss.detach())
+            count += 1
+        mean = total / max(count, 1)
+        self.losses.append(mean)
+        self.phases.append(PHASES.index(self.phase))
+        theta = self.model.select.theta.detach()
+        sel = self.model.select
+        # Logged before a phase change, so the last phase-1 entry is theta itself.
+        self.thetas.append((sel.fixed_mask if sel.fixed else theta).cpu().numpy().copy())
+        cfg = self.config
+        if self.phase == "warmup":
+            if len(self.losses) >= cfg.warmup_epochs:
+                self.phase = "sparsify"
+        elif self.phase == "sparsify":
+            self.phase1_epochs += 1
+            if theta.sum() < cfg.budget and torch.round(theta).sum() <= cfg.budget:
+                self.converged = True
+            if self.converged or self.phase1_epochs >= cfg.max_sparsify_epochs:
+                self._fix()
+                self.phase = "finetune" if cfg.finetune_epochs > 0 else "done"
+        else:
+            self.finetuned += 1
+            if self.finetuned >= cfg.finetune_epochs:
+                self.phase = "done"
+        self._apply_phase()
+        return mean
+
+    # -- results and resume -------------------------------------------------------------
+    def placement(self, robot: str = "", strategy: str = "learned") -> Placement:
+        """The fixed placement (available from phase 2 on)."""
+        sel = self.model.select
+        if not sel.fixed:
+            raise RuntimeError("the placement is fixed at the end of phase 1; train further")
+        indices = torch.nonzero(sel.fixed_mask > 0.5).flatten().tolist()
+        return Placement(
+            indices=indices,
+            budget=self.config.budget,
+            strategy=strategy,
+            robot=robot,
+            settings=asdict(self.config),
+        )
+
+    def result(self, robot: str = "") -> CoLearningResult:
+        return CoLearningResult(
+            self.placement(robot),
+            np.stack(self.thetas) if self.thetas else np.zeros((0, self.n)),
+            np.asarray(self.losses),
+            self.phase1_epochs,
+            self.converged,
+            self.padded,
+            np.asarray(self.phases),
+            asdict(self.config),
+        )
+
+    def state_dict(self) -> dict:
+        sel = self.model.select
+        return {
+            "model": self.model.state_dict(),
+            "opt": self.opt.state_dict(),
+            "phase": self.phase,
+            "fixed": sel.fixed,
+            "thetas": list(self.thetas),
+            "losses": list(self.losses),
+            "phases": list(self.phases),
+            "counters": (self.phase1_epochs, self.converged, self.padded, self.finetuned),
+            "rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        sel = self.model.select
+        if state["fixed"]:
+            sel.fix(sel.fixed_mask.clone())
+        self.opt.load_state_dict(state["opt"])
+        self.phase = state["phase"]
+        self.thetas = list(state["thetas"])
+        self.losses = list(state["losses"])
+        self.phases = list(state["phases"])
+        self.phase1_epochs, self.converged, self.padded, self.finetuned = state["counters"]
+        torch.set_rng_state(state["rng"])
+        self._apply_phase()
 
 
 def co_learn(
@@ -86,67 +266,9 @@ def co_learn(
     config: CoLearningConfig,
     robot: str = "",
 ) -> CoLearningResult:
-    """Run Algorithm 1 on ``model`` (which has a `SparseSensorSelection` as ``model.select``,
-    e.g. through a `PSFE`).
-
-    Args:
-        task_loss: ``task_loss(model, batch) -> scalar tensor`` (L_t).
-        batches: called once per epoch, returns the minibatches of the training split.
-    """
-    select = model.select
-    n = select.logits.numel()
-    tau = config.budget
-    if not 1 <= tau <= n:
-        raise ValueError(f"budget must lie in [1, {n}] (the number of candidates), got {tau}")
-    torch.manual_seed(config.seed)
-    model.train()
-    others = [p for p in model.parameters() if p.requires_grad and p is not select.logits]
-    opt = torch.optim.Adam(
-        [
-            {"params": others, "lr": config.lr},
-            {"params": [select.logits], "lr": config.logit_lr or config.lr},
-        ]
-    )
-
-    def sparsity() -> torch.Tensor:
-        return config.w_s * torch.abs(select.theta.sum() - tau) / n
-
-    thetas, losses = [], []
-    if config.warmup_epochs > 0:
-        select.logits.requires_grad_(False)
-        warm = torch.optim.Adam(others, lr=config.lr)
-        for _ in range(config.warmup_epochs):
-            losses.append(_epoch(model, batches, task_loss, warm))
-            thetas.append(select.theta.detach().cpu().numpy().copy())
-        select.logits.requires_grad_(True)
-    converged = False
-    epochs = 0
-    for epochs in range(1, config.max_sparsify_epochs + 1):  # noqa: B007 (used after the loop)
-        losses.append(_epoch(model, batches, task_loss, opt, sparsity))
-        theta = select.theta.detach()
-        thetas.append(theta.cpu().numpy().copy())
-        if theta.sum() < tau and torch.round(theta).sum() <= tau:
-            converged = True
-            break
-    theta = select.theta.detach()
-    mask = torch.round(theta)
-    padded = int(tau - mask.sum().item())
-    if padded > 0:  # fewer than tau after rounding: add the most probable of the rest
-        order = torch.argsort(theta.masked_fill(mask > 0, -1.0), descending=True)
-        mask[order[:padded]] = 1.0
-    elif padded < 0:  # phase 1 did not converge: keep the tau most probable
-        mask = torch.zeros_like(theta)
-        mask[torch.argsort(theta, descending=True)[:tau]] = 1.0
-        padded = 0
-    select.fix(mask)
-    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.lr)
-    for _ in range(config.finetune_epochs):
-        losses.append(_epoch(model, batches, task_loss, opt))
-        thetas.append(mask.cpu().numpy().copy())
-    indices = torch.nonzero(mask > 0.5).flatten().tolist()
-    placement = Placement(
-        indices=indices, budget=tau, strategy="learned", robot=robot, settings=asdict(config)
-    )
-    return CoLearningResult(
-        placement, np.stack(thetas), np.asarray(losses), epochs, converged, padded, asdict(config)
-    )
+    """Run Algorithm 1 to the end on ``model``; ``batches()`` is called once per epoch and
+    returns the minibatches of the training split."""
+    learner = CoLearner(model, task_loss, config)
+    while not learner.done:
+        learner.epoch(batches())
+    return learner.result(robot)

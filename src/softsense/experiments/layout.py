@@ -1,0 +1,79 @@
+"""On-disk layout of an experiment: one folder per run, written so a report can be made from the
+folders alone (no model needs to be reloaded) and a finished run is never redone.
+
+``OUT/runs/<robot>/<method>/tau<budget>/seed<seed>/`` holds
+
+=========================  ==============================================================
+``config.json``            the `RunConfig` of the run (everything needed to reproduce it)
+``placement.json``         the `Placement` the method chose (indices into the candidates)
+``curves.json``            per epoch: ``train_loss``, ``train_error``, ``val_error``,
+                           ``test_error`` (floats) and ``phase`` (0 warm-up, 1 sparsify,
+                           2 fine-tune / fixed placement)
+``theta.npy``              (epochs, N) float32 selection probabilities (learned method only)
+``latent_traversal.npz``   ``positions`` (latent_dim, steps, N_t, d) decoded target particle
+                           positions in m relative to the centre of mass for one-hot latents
+                           scaled by ``values`` (steps,); ``rest`` (N_t, d) rest positions
+``metrics.json``           see `METRIC_KEYS`
+``checkpoint.pt``          training state while the run is unfinished (deleted when done)
+``done``                   written last: the run is complete
+=========================  ==============================================================
+
+Errors are mean squared errors of the *normalised* targets (positions relative to the centre
+of mass and velocities relative to its velocity, each channel standardised with training-split
+statistics), i.e. the L2 part of the training loss; ``*_rmse_mm`` give the position error in
+millimetres for readability.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+#: Keys of ``metrics.json``.
+METRIC_KEYS = {
+    "min_test_error": "the paper's metric: minimum test error over all epochs",
+    "test_error_at_best_val": "headline: test error at the epoch with the lowest validation error",
+    "best_val_error": "lowest validation error",
+    "best_epoch": "epoch (0-based) of the lowest validation error",
+    "train_error": "training error at the best-validation epoch",
+    "final_test_error": "test error after the last epoch",
+    "test_position_rmse_mm": "RMS position error (mm) on the test split at the best epoch",
+    "contributions": "(tau,) test error with sensor k of the placement switched off",
+    "epochs": "number of epochs trained",
+    "wall_s": "wall-clock seconds of the run",
+}
+# ``contributions`` (Fig. 4 of the paper): for each selected sensor k (in placement order), the
+# test error of the trained model when sensor k alone is removed from the placement ("all but
+# one sensor on"); higher = that sensor matters more.
+
+FILES = (
+    "config.json",
+    "placement.json",
+    "curves.json",
+    "metrics.json",
+)
+
+
+def run_dir(out: str | Path, robot: str, method: str, budget: int, seed: int) -> Path:
+    """The folder of one run."""
+    return Path(out) / "runs" / robot / method / f"tau{budget}" / f"seed{seed}"
+
+
+def is_done(path: str | Path) -> bool:
+    return (Path(path) / "done").exists()
+
+
+def finished_runs(out: str | Path) -> list[Path]:
+    """Every finished run folder under ``out`` (sorted)."""
+    return sorted(p.parent for p in (Path(out) / "runs").glob("*/*/tau*/seed*/done"))
+
+
+def write_json(path: Path, data: object) -> None:
+    """Write JSON atomically (temporary file, then rename), so a kill never leaves half a file."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    tmp.replace(path)
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(Path(path).read_text())

@@ -1,0 +1,519 @@
+"""The experiment report: tables (Table I / III of the paper), significance tests, the
+gap-closed table and per-robot figures, written as Markdown and HTML from the run folders.
+
+``write_report(out)`` writes ``OUT/report.md``, ``OUT/report.html`` and the pictures in
+``OUT/report_files/``. It needs nothing but the folders (see `layout`): a section whose data is
+missing (no learned runs, no theta, no latent traversal, ...) is replaced by a one-line note,
+and a figure that fails to draw becomes a note too, so a partial grid still gets a report.
+
+The HTML is converted from the Markdown by `markdown_to_html`, a small converter for exactly
+what this module writes (headings, paragraphs, bullet lists, pipe tables, images, bold, code),
+so the report needs no Markdown package.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import re
+import warnings
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .layout import METRIC_KEYS, is_done
+from .stats import (
+    FULL,
+    HEADLINE_METRIC,
+    REFERENCE,
+    AggregateRow,
+    Comparison,
+    GapClosed,
+    RunRecord,
+    aggregate,
+    compare,
+    gap_closed,
+    load_runs,
+    method_sort_key,
+)
+
+#: The paper's metric (Table I): minimum test error over the epochs.
+PAPER_METRIC = "min_test_error"
+_MISSING = "–"
+
+
+# ----------------------------------------------------------------------------- formatting
+
+
+def _num(x: float, digits: int = 3) -> str:
+    """A number with ``digits`` significant digits (``nan`` as a dash)."""
+    if x is None or not np.isfinite(x):
+        return _MISSING
+    return f"{x:.{digits}g}"
+
+
+def _p(p: float) -> str:
+    if p is None or not np.isfinite(p):
+        return _MISSING
+    if p == 0:  # scipy's answer when every paired difference is the same non-zero number
+        return "0"
+    return f"{p:.2e}" if p < 1e-3 else f"{p:.3f}"
+
+
+def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _robot_rows(rows: Iterable[AggregateRow]) -> tuple[list[tuple[str, int]], list[str]]:
+    """The (robot, tau) row keys (full's own tau excluded) and the non-full methods, sorted."""
+    keys, methods = set(), set()
+    for r in rows:
+        if r.method != FULL:
+            keys.add((r.robot, r.tau))
+            methods.add(r.method)
+    return sorted(keys), sorted(methods, key=method_sort_key)
+
+
+def _full_rows(rows: Iterable[AggregateRow]) -> dict[str, AggregateRow]:
+    """The robot's full-sensorisation statistics; several full budgets are pooled."""
+    by_robot: dict[str, list[AggregateRow]] = defaultdict(list)
+    for r in rows:
+        if r.method == FULL:
+            by_robot[r.robot].append(r)
+    out = {}
+    for robot, rs in by_robot.items():
+        if len(rs) == 1:
+            out[robot] = rs[0]
+            continue
+        values = tuple(v for r in rs for v in r.values)
+        seeds = tuple(s for r in rs for s in r.seeds)
+        a = np.asarray(values)
+        std = float(a.std(ddof=1)) if len(a) > 1 else 0.0
+        out[robot] = AggregateRow(robot, -1, FULL, len(a), float(a.mean()), std, seeds, values)
+    return out
+
+
+def format_table(
+    records: Iterable[RunRecord],
+    metric: str = HEADLINE_METRIC,
+    digits: int = 3,
+    methods: Sequence[str] | None = None,
+) -> str:
+    """Table I of the paper as Markdown: rows robot x tau, columns methods, ``mean ± std``.
+
+    The last column is the robot's full-sensorisation run (every candidate a sensor; the same
+    value on each of the robot's rows, as the paper's ditto marks). The lowest mean of each row
+    among the placement methods (full excluded: it is the floor, not a competitor) is bold.
+    Numbers have ``digits`` significant digits; a missing cell is a dash.
+
+    Args:
+        records: finished runs (`load_runs`).
+        metric: a scalar key of ``metrics.json``.
+        methods: columns to show (default: every method found, in `METHOD_ORDER`).
+    """
+    rows = aggregate(records, metric)
+    if not rows:
+        return f"_No finished runs report `{metric}`._"
+    keys, found = _robot_rows(rows)
+    methods = [m for m in (methods or found) if m != FULL]
+    full = _full_rows(rows)
+    cell = {(r.robot, r.tau, r.method): r for r in rows}
+
+    def fmt(r: AggregateRow | None) -> str:
+        return _MISSING if r is None else f"{_num(r.mean, digits)} ± {_num(r.std, digits)}"
+
+    header = ["robot", "tau", *methods] + ([f"{FULL} (all candidates)"] if full else [])
+    out_rows = []
+    for robot, tau in keys:
+        got = [cell.get((robot, tau, m)) for m in methods]
+        means = [g.mean for g in got if g is not None and np.isfinite(g.mean)]
+        best = min(means) if means else math.nan
+        cells = [f"**{fmt(g)}**" if g is not None and g.mean == best else fmt(g) for g in got]
+        if full:
+            cells.append(fmt(full.get(robot)))
+        out_rows.append([robot, str(tau), *cells])
+    return _md_table(header, out_rows)
+
+
+def format_significance(comparisons: Sequence[Comparison], digits: int = 3) -> str:
+    """Markdown table of `compare` rows: improvement %, p-value and number of pairs."""
+    if not comparisons:
+        return "_No method shares seeds with the reference._"
+    pooled = all(c.tau is None for c in comparisons)
+    header = ["robot"] + ([] if pooled else ["tau"])
+    header += ["baseline", "n", "reference mean", "baseline mean", "improvement", "p", "better"]
+    rows = []
+    for c in comparisons:
+        imp = _MISSING if not np.isfinite(c.improvement) else f"{100 * c.improvement:+.1f} %"
+        row = [c.robot] + ([] if pooled else [str(c.tau)])
+        row += [
+            c.baseline,
+            str(c.n),
+            _num(c.reference_mean, digits),
+            _num(c.baseline_mean, digits),
+            imp,
+            _p(c.p),
+            "yes" if c.better else "no",
+        ]
+        rows.append(row)
+    return _md_table(header, rows)
+
+
+def format_gap_table(gaps: Sequence[GapClosed]) -> str:
+    """Markdown table of `gap_closed` values: rows robot x tau, columns methods."""
+    if not gaps:
+        return "_No gap can be computed._"
+    keys = sorted({(g.robot, g.tau) for g in gaps})
+    methods = sorted({g.method for g in gaps}, key=method_sort_key)
+    value = {(g.robot, g.tau, g.method): g.value for g in gaps}
+    rows = [
+        [robot, str(tau), *(_num(value.get((robot, tau, m), math.nan), 3) for m in methods)]
+        for robot, tau in keys
+    ]
+    return _md_table(["robot", "tau", *methods], rows)
+
+
+# ----------------------------------------------------------------------------- Markdown -> HTML
+
+
+def _inline(text: str) -> str:
+    """Escape HTML, then turn images, links, bold, italics and code spans into tags."""
+    s = html.escape(text, quote=False)
+    s = re.sub(
+        r"!\[([^\]]*)\]\(([^)\s]+)\)",
+        lambda m: f'<img src="{m[2]}" alt="{m[1]}" loading="lazy">',
+        s,
+    )
+    s = re.sub(r"(?<!\")\[([^\]]+)\]\(([^)\s]+)\)", r'<a href="\2">\1</a>', s)
+    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
+    s = re.sub(r"(?<![\w`])_([^_]+?)_(?!\w)", r"<em>\1</em>", s)
+    s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
+    return s
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip().strip("|").split("|")]
+
+
+def markdown_to_html(md: str, title: str = "softsense report") -> str:
+    """Convert the Markdown this module writes into a standalone HTML page.
+
+    Supports ``#`` headings, paragraphs, ``- `` bullet lists, pipe tables (header row, a
+    ``|---|`` separator, body rows), images, links, ``**bold**``, ``_italic_`` and code spans.
+    """
+    lines = md.splitlines()
+    body: list[str] = []
+    para: list[str] = []
+    items: list[str] = []
+
+    def flush() -> None:
+        if para:
+            body.append("<p>" + " ".join(_inline(p) for p in para) + "</p>")
+            para.clear()
+        if items:
+            body.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in items) + "</ul>")
+            items.clear()
+
+    i = 0
+    while i < len(lines):
+        line = lines[i].rstrip()
+        heading = re.match(r"^(#{1,6})\s+(.*)$", line)
+        if not line.strip():
+            flush()
+        elif heading:
+            flush()
+            level = len(heading[1])
+            body.append(f"<h{level}>{_inline(heading[2])}</h{level}>")
+        elif line.lstrip().startswith("|"):
+            flush()
+            block = []
+            while i < len(lines) and lines[i].lstrip().startswith("|"):
+                block.append(lines[i])
+                i += 1
+            has_header = len(block) > 1 and re.fullmatch(r"[\s|:\-]+", block[1]) is not None
+            head = _cells(block[0]) if has_header else None
+            rows = [_cells(b) for b in (block[2:] if has_header else block)]
+            out = ["<table>"]
+            if head:
+                out.append("<thead><tr>" + "".join(f"<th>{_inline(c)}</th>" for c in head))
+                out.append("</tr></thead>")
+            out.append("<tbody>")
+            for r in rows:
+                out.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>")
+            out.append("</tbody></table>")
+            body.append("".join(out))
+            continue
+        elif re.match(r"^\s*[-*]\s+", line):
+            if para:
+                flush()
+            items.append(re.sub(r"^\s*[-*]\s+", "", line))
+        else:
+            if items:
+                flush()
+            para.append(line.strip())
+        i += 1
+    flush()
+    style = (
+        "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;"
+        "color:#222}table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;"
+        "padding:4px 8px;text-align:center}th{background:#f3f3f3}img{max-width:100%}"
+        "td img{max-width:260px}code{background:#f3f3f3;padding:0 3px}"
+    )
+    return (
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        f"<title>{html.escape(title)}</title>\n<style>{style}</style>\n</head>\n<body>\n"
+        + "\n".join(body)
+        + "\n</body>\n</html>\n"
+    )
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def _safe(name: object) -> str:
+    return re.sub(r"[^\w.-]+", "_", str(name))
+
+
+def _pick(records: Iterable[RunRecord], want: Callable[[RunRecord], bool]) -> RunRecord | None:
+    """The run with the lowest (seed, tau) that satisfies ``want`` -- seed 0 when there is one."""
+    got = [r for r in records if want(r)]
+    return min(got, key=lambda r: (r.seed, r.tau)) if got else None
+
+
+class _Figures:
+    """Draws figures into the report folder; a failure becomes a note instead of an error."""
+
+    def __init__(self, folder: Path, link_base: str) -> None:
+        self.folder = folder
+        self.link_base = link_base
+
+    def draw(self, name: str, fn: Callable[[Path], Path], alt: str) -> str:
+        """Markdown image of ``fn(folder / name)``, or a one-line note when drawing fails."""
+        try:
+            fn(self.folder / name)
+        except Exception as e:  # a bad run must not take the report down
+            warnings.warn(f"report figure {name} failed: {e}", RuntimeWarning, stacklevel=2)
+            return f"_Could not draw {alt}: {type(e).__name__}: {e}_"
+        return f"![{alt}]({self.link_base}/{name})"
+
+
+def _unfinished(out: Path) -> int:
+    return sum(1 for p in (out / "runs").glob("*/*/tau*/seed*") if p.is_dir() and not is_done(p))
+
+
+def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list[str]:
+    """Figures of one robot: convergence per tau, theta, placements, contributions, traversal."""
+    from softsense.viz import plots  # viz is imported lazily: tables need no matplotlib
+
+    md = [f"## {robot}", ""]
+    mine = [r for r in records if r.robot == robot]
+    taus = sorted({r.tau for r in mine if r.method != FULL})
+    methods = sorted({r.method for r in mine if r.method != FULL}, key=method_sort_key)
+
+    md += ["### Convergence", ""]
+    if not taus:
+        md += ["_No placement runs (only full sensorisation)._", ""]
+    for tau in taus:
+        md += [
+            figs.draw(
+                f"{_safe(robot)}_tau{tau}_convergence.png",
+                lambda p, tau=tau: plots.convergence_plot(mine, robot, tau, p),
+                f"{robot} convergence tau={tau}",
+            ),
+            "",
+        ]
+
+    md += ["### Selection probabilities", ""]
+    run = _pick(mine, lambda r: r.method == REFERENCE and r.theta is not None)
+    if run is None:
+        md += [f"_No {REFERENCE} run of {robot} saved theta._", ""]
+    else:
+        md += [
+            f"{REFERENCE}, tau = {run.tau}, seed {run.seed}; highlighted: the final placement.",
+            "",
+            figs.draw(
+                f"{_safe(robot)}_tau{run.tau}_seed{run.seed}_theta.png",
+                lambda p: plots.theta_plot(
+                    run.theta,
+                    p,
+                    selected=run.placement.get("indices"),
+                    title=f"{robot}, tau = {run.tau}",
+                ),
+                f"{robot} theta evolution",
+            ),
+            "",
+        ]
+
+    md += ["### Placements", ""]
+    if not taus:
+        md += ["_No placements to draw._", ""]
+    else:
+        md.append("Seed 0 (or the lowest seed that finished) of each method.")
+        md.append("")
+        rows = []
+        for tau in taus:
+            cells = []
+            for method in methods:
+                r = _pick(mine, lambda r, m=method, t=tau: r.method == m and r.tau == t)
+                if r is None:
+                    cells.append(_MISSING)
+                elif r.rest_positions is None:
+                    cells.append("no rest positions")
+                else:
+                    cells.append(
+                        figs.draw(
+                            f"{_safe(robot)}_{_safe(method)}_tau{tau}_seed{r.seed}_placement.png",
+                            lambda p, r=r: plots.placement_picture(
+                                robot, r.rest_positions, p, f"{r.method}, tau = {r.tau}"
+                            ),
+                            f"{method} tau={tau}",
+                        )
+                    )
+            rows.append([str(tau), *cells])
+        md += [_md_table(["tau", *methods], rows), ""]
+
+    md += ["### Sensor contributions", ""]
+    drew = False
+    for tau in taus:
+        r = _pick(
+            mine,
+            lambda r, t=tau: (
+                r.method == REFERENCE
+                and r.tau == t
+                and r.rest_positions is not None
+                and isinstance(r.metrics.get("contributions"), list)
+                and len(r.metrics["contributions"]) == len(r.rest_positions)
+            ),
+        )
+        if r is None:
+            continue
+        drew = True
+        on = r.metric(HEADLINE_METRIC)
+        md += [
+            f"tau = {tau}, seed {r.seed}: test error with each sensor alone switched off"
+            + (f" (all sensors on: {_num(on)})." if on is not None else "."),
+            "",
+            figs.draw(
+                f"{_safe(robot)}_tau{tau}_seed{r.seed}_contributions.png",
+                lambda p, r=r: plots.contribution_map(
+                    robot,
+                    r.rest_positions,
+                    r.metrics["contributions"],
+                    p,
+                    title=f"{robot}, tau = {r.tau}: sensor contributions",
+                ),
+                f"{robot} contributions tau={tau}",
+            ),
+            "",
+        ]
+    if not drew:
+        md += [f"_No {REFERENCE} run of {robot} recorded contributions._", ""]
+
+    md += ["### Latent traversal", ""]
+    run = _pick(mine, lambda r: r.method == REFERENCE and r.traversal_path is not None)
+    if run is None:
+        md += [f"_No {REFERENCE} run of {robot} wrote a latent traversal._", ""]
+    else:
+        md += [
+            f"{REFERENCE}, tau = {run.tau}, seed {run.seed}.",
+            "",
+            figs.draw(
+                f"{_safe(robot)}_tau{run.tau}_seed{run.seed}_traversal.png",
+                lambda p: plots.latent_traversal_picture(run.traversal_path, p),
+                f"{robot} latent traversal",
+            ),
+            "",
+        ]
+    return md
+
+
+def _section(title: str, text: Callable[[], str]) -> list[str]:
+    try:
+        body = text()
+    except Exception as e:  # one broken table must not hide the others
+        warnings.warn(f"report section {title!r} failed: {e}", RuntimeWarning, stacklevel=2)
+        body = f"_Could not compute this section: {type(e).__name__}: {e}_"
+    return [f"## {title}", "", body, ""]
+
+
+def write_report(out: str | Path, path: str | Path | None = None) -> Path:
+    """Write the experiment report of ``out`` and return the Markdown file's path.
+
+    Writes ``path`` (default ``OUT/report.md``), the same report as HTML next to it
+    (``.html``) and its pictures in ``<stem>_files/`` beside it (``OUT/report_files/``).
+
+    Contents: Table I (headline metric ``test_error_at_best_val`` and the paper's
+    ``min_test_error``, ``mean ± std`` over seeds, best method per row in bold), paired t-tests
+    of the learned placement against every baseline per budget and pooled per robot (Table
+    III), the share of the random-to-full gap each method closes, and per robot: convergence
+    per budget, theta evolution, placement pictures (seed 0), sensor contributions and the
+    latent traversal of the learned run.
+    """
+    out = Path(out)
+    md_path = Path(path) if path is not None else out / "report.md"
+    md_path.parent.mkdir(parents=True, exist_ok=True)
+    folder = md_path.parent / f"{md_path.stem}_files"
+    folder.mkdir(parents=True, exist_ok=True)
+    figs = _Figures(folder, folder.name)
+
+    records = load_runs(out)
+    robots = sorted({r.robot for r in records})
+    methods = sorted({r.method for r in records}, key=method_sort_key)
+    seeds = sorted({r.seed for r in records})
+    md = ["# softsense experiment report", ""]
+    md += [
+        f"- runs: {len(records)} finished"
+        + (f", {n} unfinished (ignored)" if (n := _unfinished(out)) else ""),
+        f"- robots: {', '.join(robots) or _MISSING}",
+        f"- methods: {', '.join(methods) or _MISSING}",
+        f"- seeds: {', '.join(map(str, seeds)) or _MISSING}",
+        "",
+        "Errors are mean squared errors of the normalised targets (lower is better); "
+        f"`{HEADLINE_METRIC}`: {METRIC_KEYS[HEADLINE_METRIC]}; "
+        f"`{PAPER_METRIC}`: {METRIC_KEYS[PAPER_METRIC]}.",
+        "",
+    ]
+    if not records:
+        md += ["_No finished runs: nothing to report yet._", ""]
+    else:
+        md += _section(
+            f"Table I: {HEADLINE_METRIC} (mean ± std over seeds)",
+            lambda: format_table(records, HEADLINE_METRIC),
+        )
+        md += _section(
+            f"Table I (paper metric): {PAPER_METRIC} (mean ± std over seeds)",
+            lambda: format_table(records, PAPER_METRIC),
+        )
+        md += _section(
+            f"Significance: {REFERENCE} vs each baseline (paired t-test by seed)",
+            lambda: (
+                "improvement = mean over seeds of (baseline - learned) / baseline.\n\n"
+                + format_significance(compare(records, REFERENCE, HEADLINE_METRIC))
+            ),
+        )
+        md += _section(
+            "Table III: all budgets pooled per robot (paired by budget and seed)",
+            lambda: format_significance(compare(records, REFERENCE, HEADLINE_METRIC, pooled=True)),
+        )
+        md += _section(
+            "Gap closed: (random - method) / (random - full)",
+            lambda: (
+                "0 = random placement, 1 = every candidate sensed.\n\n"
+                + format_gap_table(gap_closed(records, HEADLINE_METRIC))
+            ),
+        )
+        for robot in robots:
+            try:
+                md += _robot_section(robot, records, figs)
+            except Exception as e:  # a broken robot must not hide the others
+                warnings.warn(f"report section {robot} failed: {e}", RuntimeWarning, stacklevel=2)
+                md += [f"## {robot}", "", f"_Could not draw this robot: {e}_", ""]
+
+    text = "\n".join(md).rstrip() + "\n"
+    md_path.write_text(text, encoding="utf-8")
+    md_path.with_suffix(".html").write_text(markdown_to_html(text), encoding="utf-8")
+    return md_path

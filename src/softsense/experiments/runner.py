@@ -1,0 +1,131 @@
+"""Run an experiment grid: datasets first (generated or reused), then every run not yet done,
+in a local process pool or on Ray. A run's folder is written by the worker that trains it;
+finished runs (``done`` file) are skipped, unfinished ones resume from their checkpoint, so an
+interrupted grid continues where it stopped when the same command is run again."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..parallel import pool_results, ray_results
+from .config import METHODS, GridConfig, RunConfig
+from .layout import is_done, run_dir, write_json
+
+
+def dataset_path(grid: GridConfig, robot: str) -> Path:
+    """Where the grid's motion dataset of ``robot`` lives."""
+    base = Path(grid.data_dir) if grid.data_dir else Path(grid.out) / "data"
+    return base / f"{robot}-motion-{grid.profile}.zarr"
+
+
+def plan_runs(grid: GridConfig) -> list[RunConfig]:
+    """Every run of the grid; ``full`` once per robot and seed, with budget N (all the
+    profile's candidates). Learned runs come first: they take longest, so the pool's tail is
+    short."""
+    unknown = [m for m in grid.methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
+    if grid.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {grid.seeds}")
+    from ..data.motion import PROFILES
+
+    if grid.profile not in PROFILES:
+        raise ValueError(f"unknown profile {grid.profile!r}; choose one of {', '.join(PROFILES)}")
+    candidates = PROFILES[grid.profile].candidates
+    runs = []
+    order = sorted(grid.methods, key=lambda m: m != "learned")
+    for robot in grid.robots:
+        data = str(dataset_path(grid, robot))
+        for method in order:
+            budgets = [candidates] if method == "full" else grid.budgets
+            for budget in budgets:
+                for seed in range(grid.seeds):
+                    manual = None
+                    if method == "manual":
+                        manual = str(_manual_file(grid, robot, budget))
+                    runs.append(
+                        RunConfig(
+                            robot=robot,
+                            method=method,
+                            budget=budget,
+                            seed=seed,
+                            data=data,
+                            manual=manual,
+                            **grid.run,
+                        )
+                    )
+    return runs
+
+
+def _manual_file(grid: GridConfig, robot: str, budget: int) -> Path:
+    if not grid.manual_dir:
+        raise ValueError(
+            "method 'manual' needs --manual-dir, a folder of placement JSON files named "
+            "<robot>-tau<budget>.json (e.g. written with softsense pick)"
+        )
+    return Path(grid.manual_dir) / f"{robot}-tau{budget}.json"
+
+
+def folder_of(grid: GridConfig, cfg: RunConfig) -> Path:
+    return run_dir(grid.out, cfg.robot, cfg.method, cfg.budget, cfg.seed)
+
+
+def ensure_datasets(grid: GridConfig, workers: int | None, ray: str | None, progress: bool):
+    """Generate (or finish) the motion dataset of every robot of the grid."""
+    from ..data.generate import generate
+
+    for robot in grid.robots:
+        generate(
+            "motion",
+            str(dataset_path(grid, robot)),
+            profile=grid.profile,
+            robot=robot,
+            workers=workers,
+            progress=progress,
+            ray=ray,
+        )
+
+
+def _train(cfg_dict: dict, folder: str) -> dict:
+    from .train import train_run
+
+    return train_run(RunConfig(**cfg_dict), folder)
+
+
+def run_grid(
+    grid: GridConfig,
+    workers: int | None = None,
+    ray: str | None = None,
+    progress: bool = True,
+) -> list[Path]:
+    """Generate the datasets, then train every unfinished run; returns every run folder."""
+    Path(grid.out).mkdir(parents=True, exist_ok=True)
+    write_json(Path(grid.out) / "grid.json", asdict(grid))
+    ensure_datasets(grid, workers, ray, progress)
+    runs = plan_runs(grid)
+    folders = [folder_of(grid, cfg) for cfg in runs]
+    todo = {str(f): (asdict(cfg), str(f)) for cfg, f in zip(runs, folders) if not is_done(f)}
+    bar = tqdm(
+        total=len(runs),
+        initial=len(runs) - len(todo),
+        desc="experiment runs",
+        unit="run",
+        file=sys.stderr,
+        disable=not progress,
+    )
+    workers = workers or mp.cpu_count()
+    try:
+        results = ray_results(ray, _train, todo) if ray else pool_results(workers, _train, todo)
+        for folder, metrics in results:
+            bar.update(1)
+            bar.set_postfix_str(
+                f"{Path(folder).relative_to(grid.out)}: {metrics['test_error_at_best_val']:.4f}"
+            )
+    finally:
+        bar.close()
+    return folders

@@ -1,0 +1,397 @@
+"""Statistics over the run folders of an experiment grid (see `layout` for the format).
+
+Everything here works from the folders alone: `load_runs` reads every finished run into a
+`RunRecord`, and the other functions reduce a list of records to typed result rows:
+
+- `aggregate`: mean and standard deviation over seeds per (robot, tau, method) -- Table I.
+- `compare`: the paired t-test of the reference method (``learned``) against every baseline,
+  paired by seed -- Table III (``pooled=True`` pools all budgets of a robot, as the paper did).
+- `gap_closed`: how much of the gap between random placement and full sensorisation a method
+  closes, ``(random - method) / (random - full)``: 0 = no better than random, 1 = as good as
+  sensing every candidate.
+
+Errors are the normalised mean squared errors of `layout` (lower is better).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .layout import finished_runs, read_json
+
+#: The headline metric of the tables (see `layout.METRIC_KEYS`).
+HEADLINE_METRIC = "test_error_at_best_val"
+#: Method whose folder holds every candidate; its tau is N, it is the per-robot floor.
+FULL = "full"
+#: Method that `compare` tests against the others by default.
+REFERENCE = "learned"
+#: Method that `gap_closed` measures from.
+RANDOM = "random"
+#: Preferred column order of the tables; unknown methods follow alphabetically, then ``full``.
+METHOD_ORDER = ("learned", "random", "qr", "variance", "farthest_point", "manual")
+
+_RUN_PATH = re.compile(r"tau(?P<tau>-?\d+)$"), re.compile(r"seed(?P<seed>-?\d+)$")
+
+
+@dataclass
+class RunRecord:
+    """One finished run, as read from ``OUT/runs/<robot>/<method>/tau<tau>/seed<seed>/``.
+
+    Attributes:
+        robot, method, tau, seed: identity of the run, taken from the folder path (the layout
+            is authoritative, so a config that lacks or misnames these fields still loads).
+        path: the run folder.
+        config: ``config.json`` as a dict (the `RunConfig` fields).
+        placement: ``placement.json`` as a dict (``indices``, ``budget``, ``strategy``,
+            ``rest_positions`` (tau, d) m or None, ...).
+        metrics: ``metrics.json`` as a dict (see `layout.METRIC_KEYS`).
+        curves: ``curves.json`` as a dict of per-epoch lists (``val_error`` ...).
+        theta: (epochs, N) float32 selection probabilities, or None (non-learned methods).
+        traversal_path: ``latent_traversal.npz`` when the run wrote one, else None (loaded
+            lazily because it can be large).
+    """
+
+    robot: str
+    method: str
+    tau: int
+    seed: int
+    path: Path
+    config: dict
+    placement: dict
+    metrics: dict
+    curves: dict[str, list]
+    theta: np.ndarray | None = None
+    traversal_path: Path | None = None
+
+    def metric(self, name: str) -> float | None:
+        """The scalar metric ``name`` as a float, or None when the run did not record it."""
+        value = self.metrics.get(name)
+        if value is None or isinstance(value, (list, dict, str)):
+            return None
+        return float(value)
+
+    @property
+    def rest_positions(self) -> np.ndarray | None:
+        """(tau, d) rest positions (m, robot frame) of the chosen sensors, or None."""
+        rest = self.placement.get("rest_positions")
+        if rest is None:
+            return None
+        arr = np.asarray(rest, np.float64)
+        return arr if arr.ndim == 2 and len(arr) else None
+
+
+@dataclass(frozen=True)
+class AggregateRow:
+    """Seed statistics of one metric for one (robot, tau, method).
+
+    ``std`` uses ``ddof=1`` (sample standard deviation) when ``n > 1`` and is 0.0 for a single
+    seed; ``seeds`` and ``values`` list the per-seed numbers in seed order.
+    """
+
+    robot: str
+    tau: int
+    method: str
+    n: int
+    mean: float
+    std: float
+    seeds: tuple[int, ...]
+    values: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Paired t-test of ``reference`` against ``baseline`` for one robot and budget.
+
+    Attributes:
+        robot, baseline, reference: what is compared.
+        tau: the budget, or None when all budgets were pooled (`compare` with ``pooled``).
+        n: number of pairs (seeds -- or (tau, seed) when pooled -- that both methods have).
+        reference_mean, baseline_mean: means over those pairs.
+        improvement: mean over the pairs of ``(baseline - reference) / baseline``; 0.3 means
+            the reference has 30 % less error (nan without pairs).
+        t, p: ``scipy.stats.ttest_rel(reference, baseline)`` statistic and two-sided p-value;
+            nan with fewer than 2 pairs or when every paired difference is 0 (identical
+            methods); when every difference is the same non-zero number scipy gives p = 0.
+        better: the reference's mean error is lower than the baseline's over the pairs.
+        pairs: the (tau, seed) keys that were paired.
+    """
+
+    robot: str
+    tau: int | None
+    baseline: str
+    reference: str
+    n: int
+    reference_mean: float
+    baseline_mean: float
+    improvement: float
+    t: float
+    p: float
+    better: bool
+    pairs: tuple[tuple[int, int], ...] = field(default=())
+
+
+@dataclass(frozen=True)
+class GapClosed:
+    """Share of the random-to-full gap a method closes for one robot and budget.
+
+    ``value = (random - method) / (random - full)`` from seed means; ``full`` is the robot's
+    full-sensorisation mean (any tau). nan when random or full is missing or random == full.
+    """
+
+    robot: str
+    tau: int
+    method: str
+    value: float
+    method_mean: float
+    random_mean: float
+    full_mean: float
+
+
+def method_sort_key(method: str) -> tuple[int, str]:
+    """Sort key that puts methods in `METHOD_ORDER`, then others alphabetically, ``full`` last."""
+    if method in METHOD_ORDER:
+        return (METHOD_ORDER.index(method), "")
+    if method == FULL:
+        return (len(METHOD_ORDER) + 2, "")
+    return (len(METHOD_ORDER) + 1, method)
+
+
+def _curves_as_columns(curves: object) -> dict[str, list]:
+    """``curves.json`` as ``{key: per-epoch list}``; also accepts a list of per-epoch dicts so a
+    writer that logs row by row reads the same."""
+    if isinstance(curves, dict):
+        return {str(k): list(v) if isinstance(v, list) else [v] for k, v in curves.items()}
+    if isinstance(curves, list):
+        cols: dict[str, list] = defaultdict(list)
+        for row in curves:
+            if isinstance(row, dict):
+                for k, v in row.items():
+                    cols[str(k)].append(v)
+        return dict(cols)
+    return {}
+
+
+def _identity(path: Path) -> tuple[str, str, int, int] | None:
+    """(robot, method, tau, seed) from ``.../runs/<robot>/<method>/tau<t>/seed<s>``."""
+    tau_m, seed_m = _RUN_PATH[0].match(path.parent.name), _RUN_PATH[1].match(path.name)
+    if tau_m is None or seed_m is None:
+        return None
+    return (
+        path.parent.parent.parent.name,
+        path.parent.parent.name,
+        int(tau_m["tau"]),
+        int(seed_m["seed"]),
+    )
+
+
+def load_run(path: str | Path) -> RunRecord:
+    """Read one run folder (finished or not) into a `RunRecord`.
+
+    Raises:
+        FileNotFoundError / ValueError: a required file is missing or not valid JSON, or the
+            folder does not follow ``tau<t>/seed<s>``.
+    """
+    path = Path(path)
+    ident = _identity(path)
+    if ident is None:
+        raise ValueError(
+            f"{path} is not a run folder (expected .../<robot>/<method>/tau<t>/seed<s>)"
+        )
+    robot, method, tau, seed = ident
+    config = read_json(path / "config.json")
+    placement = read_json(path / "placement.json")
+    metrics = read_json(path / "metrics.json")
+    curves_file = path / "curves.json"
+    curves = _curves_as_columns(read_json(curves_file)) if curves_file.exists() else {}
+    theta = None
+    if (path / "theta.npy").exists():
+        theta = np.load(path / "theta.npy")
+        if theta.ndim == 1:  # a single epoch written flat
+            theta = theta[None]
+    traversal = path / "latent_traversal.npz"
+    return RunRecord(
+        robot=robot,
+        method=method,
+        tau=tau,
+        seed=seed,
+        path=path,
+        config=config,
+        placement=placement,
+        metrics=metrics,
+        curves=curves,
+        theta=theta,
+        traversal_path=traversal if traversal.exists() else None,
+    )
+
+
+def load_runs(out: str | Path) -> list[RunRecord]:
+    """Every finished run (one with a ``done`` file) under ``out``, sorted by folder.
+
+    Unfinished runs are ignored. A finished run whose files cannot be read is skipped with a
+    `RuntimeWarning` naming it, so one damaged folder does not hide a whole grid.
+    """
+    records = []
+    for path in finished_runs(out):
+        try:
+            records.append(load_run(path))
+        except (OSError, ValueError) as e:  # JSONDecodeError is a ValueError
+            warnings.warn(f"skipping run {path}: {e}", RuntimeWarning, stacklevel=2)
+    return records
+
+
+def _values(
+    records: Iterable[RunRecord], metric: str
+) -> dict[tuple[str, int, str], dict[int, float]]:
+    """``{(robot, tau, method): {seed: value}}`` for the records that have ``metric``."""
+    out: dict[tuple[str, int, str], dict[int, float]] = defaultdict(dict)
+    for r in records:
+        v = r.metric(metric)
+        if v is not None:
+            out[(r.robot, r.tau, r.method)][r.seed] = v
+    return out
+
+
+def _stats(values: Sequence[float]) -> tuple[float, float]:
+    a = np.asarray(values, np.float64)
+    if len(a) == 0:
+        return math.nan, math.nan
+    return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0
+
+
+def aggregate(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> list[AggregateRow]:
+    """Mean and standard deviation of ``metric`` over seeds per (robot, tau, method).
+
+    Runs that did not record the metric are left out (so ``n`` counts the seeds that did).
+    Rows are sorted by robot, tau, then `method_sort_key`.
+    """
+    rows = []
+    for (robot, tau, method), by_seed in _values(records, metric).items():
+        seeds = tuple(sorted(by_seed))
+        values = tuple(by_seed[s] for s in seeds)
+        mean, std = _stats(values)
+        rows.append(AggregateRow(robot, tau, method, len(values), mean, std, seeds, values))
+    rows.sort(key=lambda r: (r.robot, r.tau, method_sort_key(r.method)))
+    return rows
+
+
+def _paired(ref: Sequence[float], base: Sequence[float]) -> tuple[float, float]:
+    """(t, p) of scipy's paired t-test; nan with fewer than 2 pairs."""
+    if len(ref) < 2:
+        return math.nan, math.nan
+    from scipy import stats
+
+    with warnings.catch_warnings():
+        # Identical differences (zero variance) give nan with a RuntimeWarning: nan is the answer.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = stats.ttest_rel(np.asarray(ref, np.float64), np.asarray(base, np.float64))
+    return float(res.statistic), float(res.pvalue)
+
+
+def _comparison(
+    robot: str,
+    tau: int | None,
+    baseline: str,
+    reference: str,
+    ref: dict[tuple[int, int], float],
+    base: dict[tuple[int, int], float],
+) -> Comparison:
+    keys = tuple(sorted(set(ref) & set(base)))
+    r = np.array([ref[k] for k in keys], np.float64)
+    b = np.array([base[k] for k in keys], np.float64)
+    t, p = _paired(r, b)
+    if len(keys):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            improvement = float(np.mean((b - r) / b))
+        r_mean, b_mean = float(r.mean()), float(b.mean())
+    else:
+        improvement = r_mean = b_mean = math.nan
+    return Comparison(
+        robot=robot,
+        tau=tau,
+        baseline=baseline,
+        reference=reference,
+        n=len(keys),
+        reference_mean=r_mean,
+        baseline_mean=b_mean,
+        improvement=improvement,
+        t=t,
+        p=p,
+        better=bool(len(keys) and r_mean < b_mean),
+        pairs=keys,
+    )
+
+
+def compare(
+    records: Iterable[RunRecord],
+    reference: str = REFERENCE,
+    metric: str = HEADLINE_METRIC,
+    pooled: bool = False,
+) -> list[Comparison]:
+    """Paired t-test of ``reference`` against every other method, per (robot, tau, baseline).
+
+    Pairs are the seeds both methods have at that robot and budget (a seed only one of them
+    finished is dropped, never imputed). ``full`` is not a baseline: its folder has tau = N, so
+    it never shares a budget with the reference.
+
+    Args:
+        pooled: pair by (tau, seed) over all budgets of a robot instead (one row per robot and
+            baseline, ``tau=None``) -- the paper's Table III tests "the aggregate results" of
+            each morphology this way.
+    """
+    vals = _values(records, metric)
+    # {(robot, tau_or_None, method): {(tau, seed): value}}
+    grouped: dict[tuple[str, int | None, str], dict[tuple[int, int], float]] = defaultdict(dict)
+    for (robot, tau, method), by_seed in vals.items():
+        for seed, v in by_seed.items():
+            grouped[(robot, None if pooled else tau, method)][(tau, seed)] = v
+    out = []
+    for (robot, tau, method), base in grouped.items():
+        if method in (reference, FULL):
+            continue
+        ref = grouped.get((robot, tau, reference))
+        if ref is None:
+            continue
+        out.append(_comparison(robot, tau, method, reference, ref, base))
+    out.sort(key=lambda c: (c.robot, -1 if c.tau is None else c.tau, method_sort_key(c.baseline)))
+    return out
+
+
+def full_means(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> dict[str, float]:
+    """``{robot: mean of metric over every full-sensorisation run of that robot}`` (any tau)."""
+    by_robot: dict[str, list[float]] = defaultdict(list)
+    for r in records:
+        v = r.metric(metric)
+        if r.method == FULL and v is not None:
+            by_robot[r.robot].append(v)
+    return {robot: float(np.mean(v)) for robot, v in by_robot.items()}
+
+
+def gap_closed(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> list[GapClosed]:
+    """``(random - method) / (random - full)`` per (robot, tau, method) from seed means.
+
+    ``full`` is the robot's full-sensorisation mean over all its full runs (whatever their
+    tau); it gets no row itself (it closes the gap by definition). Random gets a row (0 when it
+    exists). Values above 1 mean better than full sensing, below 0 worse than random.
+    """
+    records = list(records)
+    full = full_means(records, metric)
+    means = {(a.robot, a.tau, a.method): a.mean for a in aggregate(records, metric)}
+    out = []
+    for (robot, tau, method), m in means.items():
+        if method == FULL:
+            continue
+        rnd = means.get((robot, tau, RANDOM), math.nan)
+        fl = full.get(robot, math.nan)
+        denom = rnd - fl
+        value = (rnd - m) / denom if np.isfinite(denom) and denom != 0 else math.nan
+        out.append(GapClosed(robot, tau, method, float(value), m, rnd, fl))
+    out.sort(key=lambda g: (g.robot, g.tau, method_sort_key(g.method)))
+    return out

@@ -1,0 +1,354 @@
+"""Statistics and the report over a synthetic experiment folder with planted numbers."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from PIL import Image
+from scipy import stats as sps
+
+from softsense.experiments.layout import read_json, run_dir, write_json
+from softsense.experiments.report import format_table, markdown_to_html, write_report
+from softsense.experiments.stats import aggregate, compare, gap_closed, load_runs
+from softsense.robots import make_robot
+from softsense.sensing import choose_candidates
+
+N = 40  # candidates per robot (small: the pictures stay quick)
+TAU = 4
+SEEDS = (0, 1, 2)
+# Planted headline errors per robot, method and seed: learned clearly beats the baselines.
+VALUES = {
+    "arm2d": {
+        "learned": [0.50, 0.52, 0.49],
+        "random": [1.00, 1.10, 0.95],
+        "qr": [0.80, 0.85, 0.78],
+        "full": [0.30, 0.31, 0.29],
+    },
+    "biped2d": {
+        "learned": [0.60, 0.62, 0.59],
+        "random": [0.90, 0.97, 0.92],
+        "qr": [0.70, 0.73, 0.69],
+        "full": [0.40, 0.41, 0.42],
+    },
+}
+
+
+def write_run(
+    out,
+    robot: str,
+    method: str,
+    tau: int,
+    seed: int,
+    value: float,
+    *,
+    theta: bool = False,
+    traversal: bool = False,
+    done: bool = True,
+):
+    """One run folder exactly as `softsense.experiments.layout` describes it."""
+    path = run_dir(out, robot, method, tau, seed)
+    path.mkdir(parents=True)
+    x = make_robot(robot).x
+    cand = choose_candidates(len(x), N, seed=0)
+    rng = np.random.default_rng(seed)
+    indices = sorted(rng.choice(N, tau, replace=False).tolist()) if tau < N else list(range(N))
+    epochs = 12 if method == "learned" else 10
+    write_json(
+        path / "config.json",
+        {"robot": robot, "method": method, "budget": tau, "seed": seed, "epochs": epochs},
+    )
+    write_json(
+        path / "placement.json",
+        {
+            "indices": indices,
+            "budget": tau,
+            "strategy": method,
+            "robot": robot,
+            "rest_positions": x[cand[indices]].round(6).tolist(),
+            "settings": {},
+        },
+    )
+    # Validation error decays towards the planted value; the curve is what the plot averages.
+    val = (value * (1 + 2 * np.exp(-np.arange(epochs) / 3))).tolist()
+    write_json(
+        path / "curves.json",
+        {
+            "train_loss": val,
+            "train_error": val,
+            "val_error": val,
+            "test_error": val,
+            "phase": [0] * 2 + [1] * 4 + [2] * (epochs - 6)
+            if method == "learned"
+            else [2] * epochs,
+        },
+    )
+    write_json(
+        path / "metrics.json",
+        {
+            "min_test_error": value - 0.01,
+            "test_error_at_best_val": value,
+            "best_val_error": value,
+            "best_epoch": epochs - 1,
+            "train_error": value / 2,
+            "final_test_error": value,
+            "test_position_rmse_mm": 10 * value,
+            "contributions": [value + 0.1 * (k + 1) for k in range(tau)],
+            "epochs": epochs,
+            "wall_s": 1.0,
+        },
+    )
+    if theta:
+        th = np.full((epochs, N), 0.5, np.float32)
+        th[:, indices] = np.linspace(0.5, 1.0, epochs)[:, None]
+        th[:, np.setdiff1d(np.arange(N), indices)] = np.linspace(0.5, 0.0, epochs)[:, None]
+        np.save(path / "theta.npy", th)
+    if traversal:
+        rest = x[cand] - x[cand].mean(axis=0)
+        values = np.linspace(-1.0, 1.0, 3)
+        shift = np.zeros((2, 3, 1, 2))
+        shift[0, :, 0, 0] = 0.02 * values
+        shift[1, :, 0, 1] = 0.02 * values
+        np.savez(
+            path / "latent_traversal.npz",
+            positions=(rest[None, None] + shift).astype(np.float32),
+            values=values,
+            rest=rest,
+        )
+    if done:
+        (path / "done").write_text("")
+    return path
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    """2 robots x {learned, random, qr, full} x 3 seeds, plus two unfinished runs.
+
+    Only arm2d's learned runs have theta and arm2d seed 0 a latent traversal, so biped2d
+    exercises the missing-file paths.
+    """
+    out = tmp_path_factory.mktemp("exp")
+    for robot, by_method in VALUES.items():
+        for method, values in by_method.items():
+            tau = N if method == "full" else TAU
+            for seed, v in zip(SEEDS, values):
+                learned_arm = robot == "arm2d" and method == "learned"
+                write_run(
+                    out,
+                    robot,
+                    method,
+                    tau,
+                    seed,
+                    v,
+                    theta=learned_arm,
+                    traversal=learned_arm and seed == 0,
+                )
+    # Unfinished: no ``done``; their absurd numbers must not reach any statistic.
+    write_run(out, "arm2d", "learned", TAU, 3, 100.0, done=False)
+    write_run(out, "biped2d", "random", TAU, 7, 100.0, done=False)
+    return out
+
+
+def _row(rows, robot, tau, method):
+    (row,) = [r for r in rows if (r.robot, r.tau, r.method) == (robot, tau, method)]
+    return row
+
+
+def test_load_runs_ignores_unfinished(grid):
+    records = load_runs(grid)
+    assert len(records) == 2 * 4 * 3
+    assert all(r.metric("test_error_at_best_val") < 100 for r in records)
+    learned = [r for r in records if r.robot == "arm2d" and r.method == "learned"]
+    assert sorted(r.seed for r in learned) == list(SEEDS)
+    assert all(r.theta is not None and r.theta.shape == (12, N) for r in learned)
+    assert [r.traversal_path is not None for r in sorted(learned, key=lambda r: r.seed)] == [
+        True,
+        False,
+        False,
+    ]
+    assert all(r.rest_positions.shape == (TAU, 2) for r in learned)
+    assert len(learned[0].curves["val_error"]) == 12
+
+
+def test_damaged_finished_run_is_skipped_with_a_warning(tmp_path):
+    write_run(tmp_path, "arm2d", "random", TAU, 0, 1.0)
+    bad = write_run(tmp_path, "arm2d", "random", TAU, 1, 1.0)
+    (bad / "metrics.json").write_text("{not json")
+    with pytest.warns(RuntimeWarning, match="seed1"):
+        records = load_runs(tmp_path)
+    assert [r.seed for r in records] == [0]
+
+
+@pytest.mark.parametrize("metric", ["test_error_at_best_val", "min_test_error"])
+def test_aggregate_matches_numpy(grid, metric):
+    rows = aggregate(load_runs(grid), metric)
+    assert len(rows) == 2 * 4
+    offset = 0.01 if metric == "min_test_error" else 0.0
+    for robot, by_method in VALUES.items():
+        for method, values in by_method.items():
+            v = np.asarray(values) - offset
+            row = _row(rows, robot, N if method == "full" else TAU, method)
+            assert row.n == 3
+            assert row.seeds == SEEDS
+            np.testing.assert_allclose(row.values, v)
+            assert row.mean == pytest.approx(np.mean(v), rel=1e-12)
+            assert row.std == pytest.approx(np.std(v, ddof=1), rel=1e-12)
+
+
+def test_single_seed_has_zero_std(tmp_path):
+    write_run(tmp_path, "arm2d", "random", TAU, 0, 0.7)
+    (row,) = aggregate(load_runs(tmp_path))
+    assert (row.n, row.mean, row.std) == (1, 0.7, 0.0)
+
+
+def test_compare_is_scipys_paired_t_test(grid):
+    comps = compare(load_runs(grid))
+    # Baselines per robot: random and qr (full never shares learned's tau).
+    assert {(c.robot, c.baseline) for c in comps} == {
+        (r, b) for r in VALUES for b in ("random", "qr")
+    }
+    for c in comps:
+        ref = np.asarray(VALUES[c.robot]["learned"])
+        base = np.asarray(VALUES[c.robot][c.baseline])
+        expected = sps.ttest_rel(ref, base)
+        assert c.n == 3 and c.tau == TAU
+        assert c.p == pytest.approx(expected.pvalue, rel=1e-10)
+        assert c.t == pytest.approx(expected.statistic, rel=1e-10)
+        assert c.p < 0.05  # the planted difference is significant
+        assert c.better
+        assert c.improvement == pytest.approx(np.mean((base - ref) / base), rel=1e-12)
+
+
+def test_compare_pairs_only_shared_seeds(tmp_path):
+    # learned has seeds 0, 1, 2; random only 1 and 2 -> two pairs.
+    for seed, v in zip(SEEDS, [0.5, 0.6, 0.55]):
+        write_run(tmp_path, "arm2d", "learned", TAU, seed, v)
+    for seed, v in [(1, 0.9), (2, 1.0)]:
+        write_run(tmp_path, "arm2d", "random", TAU, seed, v)
+    write_run(tmp_path, "arm2d", "qr", TAU, 2, 0.8)  # one pair: no test
+    comps = {c.baseline: c for c in compare(load_runs(tmp_path))}
+    assert comps["random"].n == 2
+    assert comps["random"].pairs == ((TAU, 1), (TAU, 2))
+    assert comps["random"].p == pytest.approx(sps.ttest_rel([0.6, 0.55], [0.9, 1.0]).pvalue)
+    assert comps["qr"].n == 1 and math.isnan(comps["qr"].p)
+    assert comps["qr"].improvement == pytest.approx((0.8 - 0.55) / 0.8)
+
+
+def test_compare_pooled_pairs_by_tau_and_seed(grid):
+    records = load_runs(grid)
+    pooled = {(c.robot, c.baseline): c for c in compare(records, pooled=True)}
+    c = pooled[("arm2d", "random")]
+    assert c.tau is None and c.n == 3
+    assert c.p == pytest.approx(
+        sps.ttest_rel(VALUES["arm2d"]["learned"], VALUES["arm2d"]["random"]).pvalue
+    )
+
+
+def test_gap_closed_hand_computed(grid):
+    gaps = {(g.robot, g.tau, g.method): g for g in gap_closed(load_runs(grid))}
+    assert all(g.method != "full" for g in gaps.values())
+    # arm2d: random 1.01667, qr 0.81, full 0.30 -> (1.01667 - 0.81) / (1.01667 - 0.30)
+    rnd, qr, full = np.mean([1.0, 1.1, 0.95]), np.mean([0.8, 0.85, 0.78]), 0.30
+    assert gaps[("arm2d", TAU, "qr")].value == pytest.approx((rnd - qr) / (rnd - full))
+    learned = np.mean(VALUES["biped2d"]["learned"])
+    rnd_b, full_b = np.mean(VALUES["biped2d"]["random"]), 0.41
+    assert gaps[("biped2d", TAU, "learned")].value == pytest.approx(
+        (rnd_b - learned) / (rnd_b - full_b)
+    )
+    assert gaps[("arm2d", TAU, "random")].value == 0.0
+
+
+def test_gap_closed_is_nan_without_full_or_random(tmp_path):
+    write_run(tmp_path, "arm2d", "learned", TAU, 0, 0.5)
+    write_run(tmp_path, "arm2d", "random", TAU, 0, 1.0)
+    write_run(tmp_path, "biped2d", "learned", TAU, 0, 0.5)
+    write_run(tmp_path, "biped2d", "full", N, 0, 0.3)
+    gaps = {(g.robot, g.method): g.value for g in gap_closed(load_runs(tmp_path))}
+    assert math.isnan(gaps[("arm2d", "learned")])  # no full
+    assert math.isnan(gaps[("biped2d", "learned")])  # no random
+
+
+def _cell(values) -> str:
+    return f"{np.mean(values):.3g} ± {np.std(values, ddof=1):.3g}"
+
+
+def test_format_table_bolds_the_best_placement(grid):
+    table = format_table(load_runs(grid))
+    lines = table.splitlines()
+    assert lines[0] == "| robot | tau | learned | random | qr | full (all candidates) |"
+    arm = next(line for line in lines if line.startswith("| arm2d | 4 |"))
+    v = VALUES["arm2d"]
+    assert arm == (
+        f"| arm2d | 4 | **{_cell(v['learned'])}** | {_cell(v['random'])} | {_cell(v['qr'])} "
+        f"| {_cell(v['full'])} |"
+    )
+    assert len(lines) == 2 + 2  # header, separator, one row per robot at tau 4
+
+
+def test_write_report(grid):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        md_path = write_report(grid)
+    failed = [str(w.message) for w in caught if "failed" in str(w.message)]
+    assert not failed, failed
+    assert md_path == grid / "report.md"
+    md = md_path.read_text()
+    html = (grid / "report.html").read_text()
+    for robot, v in VALUES.items():
+        assert f"**{_cell(v['learned'])}**" in md
+        assert f"<strong>{_cell(v['learned'])}</strong>" in html
+        assert _cell(v["random"]) in md and _cell(v["random"]) in html
+        # The paper-metric table too.
+        assert _cell(np.asarray(v["learned"]) - 0.01) in md
+        assert f"## {robot}" in md
+    p = sps.ttest_rel(VALUES["arm2d"]["learned"], VALUES["arm2d"]["random"]).pvalue
+    assert f"{p:.2e}" in md or f"{p:.3f}" in md
+    assert "2 unfinished (ignored)" in md
+    # biped2d has neither theta nor a traversal: one-line notes instead of figures.
+    assert "_No learned run of biped2d saved theta._" in md
+    assert "_No learned run of biped2d wrote a latent traversal._" in md
+    assert "Could not" not in md
+
+    pngs = sorted((grid / "report_files").glob("*.png"))
+    names = {p.name for p in pngs}
+    assert "arm2d_tau4_convergence.png" in names
+    assert "arm2d_tau4_seed0_theta.png" in names
+    assert "arm2d_tau4_seed0_traversal.png" in names
+    assert "arm2d_tau4_seed0_contributions.png" in names
+    assert {f"{r}_{m}_tau4_seed0_placement.png" for r in VALUES for m in ("learned", "qr")} <= names
+    for png in pngs:
+        assert f"report_files/{png.name}" in md and f'src="report_files/{png.name}"' in html
+        with Image.open(png) as im:
+            im.load()  # decodes the whole image
+            assert im.size[0] > 50 and im.size[1] > 50
+    assert html.startswith("<!DOCTYPE html>") and "<table>" in html
+
+
+def test_report_without_optional_files_or_runs(tmp_path):
+    # Nothing at all: a report that says so.
+    md = write_report(tmp_path / "empty").read_text()
+    assert "No finished runs" in md
+    # A learned run without theta, traversal, contributions or rest positions.
+    path = write_run(tmp_path / "bare", "arm2d", "learned", TAU, 0, 0.5)
+    placement = read_json(path / "placement.json")
+    placement["rest_positions"] = None  # a hand-written placement may lack them
+    write_json(path / "placement.json", placement)
+    metrics = read_json(path / "metrics.json")
+    del metrics["contributions"]
+    write_json(path / "metrics.json", metrics)
+    write_run(tmp_path / "bare", "arm2d", "random", TAU, 0, 1.0)
+    md = write_report(tmp_path / "bare").read_text()
+    assert "no rest positions" in md
+    assert "_No learned run of arm2d recorded contributions._" in md
+    assert "_No learned run of arm2d wrote a latent traversal._" in md
+    assert (tmp_path / "bare" / "report.html").exists()
+
+
+def test_markdown_to_html_basics():
+    html = markdown_to_html("# T\n\n| a | b |\n|---|---|\n| **1** | ![x](f.png) |\n\n- one\n")
+    assert "<h1>T</h1>" in html
+    assert "<th>a</th>" in html and "<td><strong>1</strong></td>" in html
+    assert '<img src="f.png" alt="x"' in html
+    assert "<ul><li>one</li></ul>" in html

@@ -6,7 +6,10 @@ Subcommands:
   show        draw a robot with its actuator groups and candidate sensors
   simulate    simulate a robot under its default periodic actuation -> video + summary
   data        generate / inspect / verify datasets (Zarr)
+  experiment  proprioception grid: robots x budgets x placement methods x seeds
+  report      tables, statistics and figures of an experiment folder
   bench sim   simulator throughput (particle-steps/s), forward and forward+backward
+  bench train proprioception training throughput and deployed observer latency
 """
 
 from __future__ import annotations
@@ -34,7 +37,18 @@ def _add_demo(sub) -> None:
 
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="speed benchmarks", description="Speed benchmarks.")
-    bsub = p.add_subparsers(dest="bench_cmd", required=True, metavar="{sim}")
+    bsub = p.add_subparsers(dest="bench_cmd", required=True, metavar="{sim,train}")
+    t = bsub.add_parser(
+        "train",
+        help="proprioception training frames/s and observer latency",
+        description="Training throughput (frames/s, one CPU thread, minibatch 32, 400 "
+        "candidates) of the proprioception model while Algorithm 1 sparsifies and with a "
+        "fixed placement, and the latency of the deployed tau-sensor observer per frame.",
+    )
+    t.add_argument("--dim", type=int, choices=(2, 3), default=2)
+    t.add_argument("--budget", type=int, default=5, help="tau of the deployed observer")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    t.set_defaults(func=cmd_bench_train)
     s = bsub.add_parser(
         "sim",
         help="simulator particle-steps per second",
@@ -93,6 +107,27 @@ def cmd_bench_sim(args) -> int:
     else:
         print(f"  peer: {r['peer']}" if "peer" in r else "  peer: skipped")
     print(f"  peak RSS {r['peak_rss_mib']:.0f} MiB")
+    return 0
+
+
+def cmd_bench_train(args) -> int:
+    from .bench.train_bench import run_train_benchmark
+
+    r = run_train_benchmark(dim=args.dim, budget=args.budget)
+    if args.json:
+        print(json.dumps(r, indent=2))
+        return 0
+    print(f"{r['dim']}D proprioception, {r['candidates']} candidates, batch {r['batch']}, 1 thread")
+    print(
+        f"  training, sparsifying (all candidates)  {r['train_frames_per_s_sparsify']:.0f} frames/s"
+    )
+    print(
+        f"  training, fixed tau = {r['budget']}                {r['train_frames_per_s_fixed']:.0f} frames/s"
+    )
+    print(
+        f"  deployed observer, one frame            {r['observer_latency_ms_median']:.3f} ms "
+        f"median, {r['observer_latency_ms_p99']:.3f} ms p99"
+    )
     return 0
 
 
@@ -438,6 +473,100 @@ def cmd_data_verify(args) -> int:
     return 0
 
 
+def _add_experiment(sub) -> None:
+    from .experiments.config import METHODS, RunConfig
+
+    p = sub.add_parser(
+        "experiment",
+        help="run a proprioception grid (robots x budgets x methods x seeds)",
+        description="For every robot: generate (or reuse) its motion dataset, then train the "
+        "proprioception VAE on every placement method x budget x seed (and the full sensor "
+        "set once per seed as the floor), writing one folder per run under OUT/runs. "
+        "Finished runs are skipped and unfinished ones resume, so rerunning the same command "
+        "after an interruption continues the grid. Ends by writing OUT/report.md and "
+        "printing the Table I-style table.",
+    )
+    p.add_argument("--robots", nargs="+", default=["elephant2d"], help="library robots")
+    p.add_argument("--budgets", nargs="+", type=int, default=[4, 5, 6], help="tau values")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=["learned", "random", "qr", "variance", "farthest_point", "full"],
+        help=f"placement methods, of: {', '.join(METHODS)}",
+    )
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per cell")
+    p.add_argument(
+        "--profile", default="quick", help="motion dataset profile (smoke, quick, paper)"
+    )
+    p.add_argument("--out", default="experiment", help="output folder (default: %(default)s)")
+    p.add_argument("--data-dir", default=None, help="where datasets live (default: OUT/data)")
+    p.add_argument(
+        "--manual-dir", default=None, help="folder of <robot>-tau<N>.json human placements"
+    )
+    p.add_argument("--workers", type=int, default=None, help="processes (default: CPU cores)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help="run on Ray: address/auto/local")
+    defaults = RunConfig(robot="", method="random", budget=1, seed=0, data="")
+    p.add_argument(
+        "--epochs", type=int, default=defaults.epochs, help="epochs with a fixed placement"
+    )
+    p.add_argument("--max-sparsify-epochs", type=int, default=defaults.max_sparsify_epochs)
+    p.add_argument("--warmup-epochs", type=int, default=defaults.warmup_epochs)
+    p.add_argument("--w-s", type=float, default=defaults.w_s, help="sparsity weight w_s")
+    p.add_argument(
+        "--estimator", default=defaults.estimator, help="paper, straight_through, concrete"
+    )
+    p.add_argument("--no-report", action="store_true", help="skip writing the report")
+    p.set_defaults(func=cmd_experiment)
+    r = sub.add_parser(
+        "report",
+        help="write report.md / report.html of an experiment folder",
+        description="Tables (Table I / III style), paired t-tests, gap closed, convergence "
+        "curves, theta evolution, placements, sensor contributions and latent traversals of "
+        "every finished run in DIR.",
+    )
+    r.add_argument("dir", help="experiment folder (softsense experiment --out)")
+    r.set_defaults(func=cmd_report)
+
+
+def cmd_experiment(args) -> int:
+    from .experiments import GridConfig, run_grid
+
+    grid = GridConfig(
+        robots=args.robots,
+        budgets=args.budgets,
+        methods=args.methods,
+        seeds=args.seeds,
+        profile=args.profile,
+        out=args.out,
+        data_dir=args.data_dir,
+        manual_dir=args.manual_dir,
+        run={
+            "epochs": args.epochs,
+            "max_sparsify_epochs": args.max_sparsify_epochs,
+            "warmup_epochs": args.warmup_epochs,
+            "w_s": args.w_s,
+            "estimator": args.estimator,
+        },
+    )
+    run_grid(grid, workers=args.workers, ray=args.ray)
+    if not args.no_report:
+        return cmd_report(argparse.Namespace(dir=args.out))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .experiments.report import format_table, write_report
+    from .experiments.stats import load_runs
+
+    records = load_runs(args.dir)
+    if not records:
+        raise ValueError(f"{args.dir} holds no finished runs (run softsense experiment first)")
+    path = write_report(args.dir)
+    print(format_table(records))
+    print(f"report: {path} (and {Path(path).with_suffix('.html')})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -451,6 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_robot_commands(sub)
     _add_data(sub)
+    _add_experiment(sub)
     _add_bench(sub)
     return parser
 

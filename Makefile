@@ -24,8 +24,11 @@ $(VENV)/.installed-test: pyproject.toml $(VENV)/.base
 	$(PY) -m pip install -q -e ".[test]"
 	touch $@
 
+# The main job: elephant2d motion data (quick profile, generated once and reused), then the
+# learned placement against random and QR at tau = 5 with 3 seeds, and the report.
 demo: $(VENV)/.installed
-	$(VENV)/bin/softsense demo --out demo-output
+	$(VENV)/bin/softsense experiment --robots elephant2d --budgets 5 \
+		--methods learned random qr --seeds 3 --profile quick --out demo-output
 
 test: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks examples

@@ -83,3 +83,23 @@ def test_bad_arguments():
         SparseSensorSelection(5, "magic")
     with pytest.raises(ValueError, match="3 d = 6 features"):
         PSFE(5, 2)(torch.randn(1, 5, 4))
+
+
+def test_an_empty_sampled_mask_gives_a_zero_feature_and_a_bounded_gradient():
+    """Regression: an all-off draw used to divide by 1e-6, and the ~1e3 gradient froze the
+    logits' Adam state for the rest of phase 1 (seen on elephant2d)."""
+    torch.manual_seed(0)
+    model = PSFE(num_candidates=30, dim=2)
+    pts = torch.randn(4, 30, 6)
+    empty = torch.zeros(30, requires_grad=True)  # a sampled mask (it carries a gradient)
+    out = model(pts, empty)
+    assert torch.count_nonzero(out) == 0
+    out.sum().backward()
+    f = model.point_mlp(pts).detach()
+    # d out / d b_i = f_i / max(sum b, 1): no larger than the features themselves.
+    torch.testing.assert_close(empty.grad, f.sum(dim=(0, 2)))
+    # Non-empty hard masks: the floor never changes the mean.
+    mask = torch.zeros(30, requires_grad=True)
+    with torch.no_grad():
+        mask[[7, 9]] = 1.0
+    torch.testing.assert_close(model(pts, mask), model.point_mlp(pts[:, [7, 9]]).mean(1))

@@ -28,8 +28,10 @@ class RunConfig:
         epochs: epochs of training with a fixed placement (every non-learned method; the
             learned method's fine-tuning after its placement is fixed), so the downstream
             network trains equally long on every placement.
-        warmup_epochs, max_sparsify_epochs, w_s, logit_lr, estimator: Algorithm 1 (see
+        warmup_epochs, max_sparsify_epochs, w_s, w_s_growth, logit_lr, estimator: Algorithm 1 (see
             `softsense.placement.CoLearningConfig`).
+        init_theta: every candidate's selection probability at the start (sigmoid of the
+            initial logits W).
         batch_size: frames per minibatch.
         lr: Adam learning rate of the networks (paper: 1e-3).
         w_r: weight of the VAE's KL term (paper: 1e-4).
@@ -47,8 +49,10 @@ class RunConfig:
     warmup_epochs: int = 10
     max_sparsify_epochs: int = 150
     w_s: float = 1.0
+    w_s_growth: float = 1.0
     logit_lr: float = 0.01
     estimator: str = "paper"
+    init_theta: float = 0.95
     batch_size: int = 32
     lr: float = 1e-3
     w_r: float = 1e-4
@@ -60,6 +64,8 @@ class RunConfig:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
         if self.method == "manual" and not self.manual:
             raise ValueError("method 'manual' needs a placement JSON file (manual=...)")
+        if not 0.0 < self.init_theta < 1.0:
+            raise ValueError(f"init_theta must lie in (0, 1), got {self.init_theta}")
         if self.budget < 1:
             raise ValueError(f"budget must be >= 1, got {self.budget}")
 

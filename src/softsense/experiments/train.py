@@ -109,7 +109,12 @@ def build_model(cfg: RunConfig, data: FrameSplits) -> ProprioceptionVAE:
     n = data.points["train"].shape[1]
     torch.manual_seed(cfg.seed)
     return ProprioceptionVAE(
-        n, data.targets["train"].shape[1], data.dim, latent=cfg.latent, estimator=cfg.estimator
+        n,
+        data.targets["train"].shape[1],
+        data.dim,
+        latent=cfg.latent,
+        estimator=cfg.estimator,
+        init_logit=float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))),
     )
 
 
@@ -133,6 +138,7 @@ def train_run(
     colearn = CoLearningConfig(
         budget=budget,
         w_s=cfg.w_s,
+        w_s_growth=cfg.w_s_growth,
         lr=cfg.lr,
         logit_lr=cfg.logit_lr,
         warmup_epochs=cfg.warmup_epochs if learned else 0,

@@ -155,8 +155,12 @@ class PSFE(nn.Module):
             return self.deploy(points[:, idx])
         f = self.point_mlp(points)  # (B, N, F)
         weight = m.reshape(1, -1, 1)
-        # Mean over the selected points only; the clamp guards an (unlikely) empty sample.
-        return (f * weight).sum(dim=1) / weight.sum(dim=1).clamp_min(1e-6)
+        # Mean over the selected points only. A sampled mask can be empty when sum(theta) is
+        # small (e^-6 of the draws at sum(theta) = 6): the denominator is floored at 1, not at
+        # a tiny epsilon, so such a draw gives a zero feature with a bounded gradient -- with
+        # 1e-6 the gradient w.r.t. the mask reached ~1e3 and froze the logits' Adam state.
+        # A hard mask that is not empty sums to >= 1, so the floor never changes its mean.
+        return (f * weight).sum(dim=1) / weight.sum(dim=1).clamp_min(1.0)
 
     def deploy(self, sensor_points: torch.Tensor) -> torch.Tensor:
         """Global features from the selected sensors' data alone: ``sensor_points`` is

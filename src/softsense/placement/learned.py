@@ -47,6 +47,9 @@ class CoLearningConfig:
         max_sparsify_epochs: give up phase 1 after this many epochs (then round anyway).
         finetune_epochs: epochs of phase 2.
         seed: seeds torch for the sampling of masks.
+        w_s_growth: w_s is multiplied by this after every phase-1 epoch (1: the paper's
+            constant weight). Above 1, phase 1 starts gently -- the task gradient can tell the
+            sensors apart before the sparsity term dominates -- and still ends in finite time.
     """
 
     budget: int
@@ -57,6 +60,7 @@ class CoLearningConfig:
     max_sparsify_epochs: int = 300
     finetune_epochs: int = 50
     seed: int = 0
+    w_s_growth: float = 1.0
 
 
 @dataclass
@@ -153,7 +157,8 @@ class CoLearner:
 
     def _sparsity(self) -> torch.Tensor:
         theta = self.model.select.theta
-        return self.config.w_s * torch.abs(theta.sum() - self.config.budget) / self.n
+        w_s = self.config.w_s * self.config.w_s_growth**self.phase1_epochs
+        return w_s * torch.abs(theta.sum() - self.config.budget) / self.n
 
     def _fix(self) -> None:
         mask, self.padded = round_to_budget(self.model.select.theta.detach(), self.config.budget)

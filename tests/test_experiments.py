@@ -1,0 +1,116 @@
+"""One proprioception run and a small grid: files per `layout`, scores, resume, skip-finished."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from softsense.cli import main
+from softsense.data import generate
+from softsense.experiments import GridConfig, RunConfig, plan_runs
+from softsense.experiments.layout import FILES, finished_runs, read_json
+from softsense.experiments.train import train_run
+from softsense.placement import Placement
+
+
+@pytest.fixture(scope="module")
+def motion_store(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
+    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
+    return str(path)
+
+
+def _cfg(data: str, method: str = "learned", **kw) -> RunConfig:
+    base = dict(epochs=4, warmup_epochs=1, max_sparsify_epochs=3, batch_size=4, logit_lr=0.05)
+    base.update(kw)
+    return RunConfig(robot="biped2d", method=method, budget=3, seed=0, data=data, **base)
+
+
+def test_learned_run_writes_its_folder_and_scores_only_the_fixed_placement(motion_store, tmp_path):
+    metrics = train_run(_cfg(motion_store), tmp_path / "run")
+    folder = tmp_path / "run"
+    for name in (*FILES, "theta.npy", "latent_traversal.npz", "done"):
+        assert (folder / name).exists(), name
+    assert not (folder / "checkpoint.pt").exists()
+    placement = Placement.load(folder / "placement.json")
+    assert len(placement.indices) == 3 and len(placement.rest_positions) == 3
+    curves = read_json(folder / "curves.json")
+    phase = np.array(curves["phase"])
+    assert phase[0] == 0 and (phase == 2).sum() == 4  # warm-up ... 4 fine-tuning epochs
+    fixed = np.nonzero(phase == 2)[0]
+    test = np.array(curves["test_error"])
+    assert metrics["min_test_error"] == pytest.approx(test[fixed].min())
+    assert metrics["best_epoch"] in fixed  # never an epoch that read more than tau sensors
+    assert len(metrics["contributions"]) == 3
+    theta = np.load(folder / "theta.npy")
+    assert theta.shape == (len(phase), 32)
+    trav = np.load(folder / "latent_traversal.npz")
+    assert trav["positions"].shape == (8, 5, 32, 2) and np.isfinite(trav["positions"]).all()
+
+
+def test_interrupted_run_resumes_to_the_numbers_of_an_uninterrupted_one(motion_store, tmp_path):
+    cfg = _cfg(motion_store)
+    whole = train_run(cfg, tmp_path / "whole")
+    assert train_run(cfg, tmp_path / "part", stop_after=3) is None  # stopped inside phase 1
+    assert (tmp_path / "part" / "checkpoint.pt").exists()
+    resumed = train_run(cfg, tmp_path / "part")
+    for key in whole:
+        if key != "wall_s":
+            assert resumed[key] == whole[key], key
+    assert read_json(tmp_path / "part" / "curves.json") == read_json(
+        tmp_path / "whole" / "curves.json"
+    )
+
+
+@pytest.mark.parametrize("method", ["random", "qr", "variance", "farthest_point"])
+def test_fixed_placements_train_the_same_network_for_epochs(motion_store, tmp_path, method):
+    metrics = train_run(_cfg(motion_store, method), tmp_path / method)
+    curves = read_json(tmp_path / method / "curves.json")
+    assert curves["phase"] == [2, 2, 2, 2] and metrics["epochs"] == 4
+    assert Placement.load(tmp_path / method / "placement.json").strategy == method
+
+
+def test_manual_and_full_runs(motion_store, tmp_path):
+    hand = tmp_path / "hand.json"
+    hand.write_text(json.dumps({"indices": [1, 5, 30], "budget": 3, "strategy": "manual"}))
+    train_run(_cfg(motion_store, "manual", manual=str(hand)), tmp_path / "manual")
+    assert Placement.load(tmp_path / "manual" / "placement.json").indices == [1, 5, 30]
+    cfg = replace(_cfg(motion_store, "full"), budget=32)
+    train_run(cfg, tmp_path / "full")
+    assert len(Placement.load(tmp_path / "full" / "placement.json").indices) == 32
+    with pytest.raises(ValueError, match="needs a placement JSON"):
+        _cfg(motion_store, "manual")
+    with pytest.raises(ValueError, match="unknown method"):
+        _cfg(motion_store, "oracle")
+
+
+def test_plan_runs_covers_the_grid_once():
+    grid = GridConfig(
+        robots=["arm2d", "biped2d"], budgets=[4, 5], methods=["full", "random", "learned"],
+        seeds=3, profile="quick", out="x",
+    )  # fmt: skip
+    runs = plan_runs(grid)
+    keys = {(r.robot, r.method, r.budget, r.seed) for r in runs}
+    assert len(keys) == len(runs) == 2 * (2 * 2 * 3 + 3)  # full once per robot and seed
+    assert {r.budget for r in runs if r.method == "full"} == {400}
+    assert runs[0].method == "learned"
+
+
+def test_experiment_cli_runs_the_grid_skips_finished_runs_and_reports(tmp_path, capsys):
+    args = [
+        "experiment", "--robots", "biped2d", "--budgets", "3", "--methods", "learned",
+        "random", "--seeds", "2", "--profile", "smoke", "--out", str(tmp_path / "exp"),
+        "--epochs", "2", "--max-sparsify-epochs", "2", "--warmup-epochs", "1", "--workers", "1",
+    ]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "| biped2d | 3 |" in out and "report.md" in out
+    runs = finished_runs(tmp_path / "exp")
+    assert len(runs) == 4
+    stamps = {p: (p / "metrics.json").stat().st_mtime_ns for p in runs}
+    assert main(args) == 0  # a second invocation finds every run done
+    assert {p: (p / "metrics.json").stat().st_mtime_ns for p in runs} == stamps
+    assert (tmp_path / "exp" / "report.html").exists()

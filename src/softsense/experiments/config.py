@@ -28,8 +28,12 @@ class RunConfig:
         epochs: epochs of training with a fixed placement (every non-learned method; the
             learned method's fine-tuning after its placement is fixed), so the downstream
             network trains equally long on every placement.
-        warmup_epochs, max_sparsify_epochs, w_s, w_s_growth, logit_lr, estimator: Algorithm 1 (see
-            `softsense.placement.CoLearningConfig`).
+        warmup_epochs, max_sparsify_epochs, w_s, w_s_growth, logit_lr, estimator:
+            Algorithm 1 (see `softsense.placement.CoLearningConfig`). The defaults were chosen
+            by an ablation on elephant2d, tau = 5 (docs/results.md): with the paper's
+            estimator every theta fell together and no selection emerged; the
+            straight-through estimator with w_s growing 2 % per epoch separates the sensors
+            and ends by the paper's stopping rule.
         init_theta: every candidate's selection probability at the start (sigmoid of the
             initial logits W).
         batch_size: frames per minibatch.
@@ -45,15 +49,15 @@ class RunConfig:
     seed: int
     data: str
     manual: str | None = None
-    epochs: int = 60
+    epochs: int = 150
     warmup_epochs: int = 10
-    max_sparsify_epochs: int = 150
+    max_sparsify_epochs: int = 200
     w_s: float = 1.0
-    w_s_growth: float = 1.0
+    w_s_growth: float = 1.02
     logit_lr: float = 0.01
-    estimator: str = "paper"
+    estimator: str = "straight_through"
     init_theta: float = 0.95
-    batch_size: int = 32
+    batch_size: int = 16
     lr: float = 1e-3
     w_r: float = 1e-4
     latent: int = 8

@@ -32,7 +32,7 @@ def _cfg(data: str, method: str = "learned", **kw) -> RunConfig:
 def test_learned_run_writes_its_folder_and_scores_only_the_fixed_placement(motion_store, tmp_path):
     metrics = train_run(_cfg(motion_store), tmp_path / "run")
     folder = tmp_path / "run"
-    for name in (*FILES, "theta.npy", "latent_traversal.npz", "done"):
+    for name in (*FILES, "theta.npy", "latent_traversal.npz", "model.pt", "model.json", "done"):
         assert (folder / name).exists(), name
     assert not (folder / "checkpoint.pt").exists()
     placement = Placement.load(folder / "placement.json")

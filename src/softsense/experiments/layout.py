@@ -11,9 +11,14 @@ folders alone (no model needs to be reloaded) and a finished run is never redone
                            2 fine-tune / fixed placement)
 ``theta.npy``              (epochs, N) float32 selection probabilities (learned method only)
 ``latent_traversal.npz``   ``positions`` (latent_dim, steps, N_t, d) decoded target particle
-                           positions in m relative to the centre of mass for one-hot latents
-                           scaled by ``values`` (steps,); ``rest`` (N_t, d) rest positions
+                           positions in m (placed at the rest pose's centre) for one-hot
+                           latents scaled by ``values`` (steps,); ``velocities`` likewise
+                           (m/s, relative to the centre of mass); ``rest`` (N_t, d)
 ``metrics.json``           see `METRIC_KEYS`
+``model.pt``, ``model.json``  the trained network's state dict and its constructor arguments
+``normalization.npz``      ``reading_mean``/``reading_std`` (2 d,), ``target_mean``/
+                           ``target_std`` (2 d,), ``rest_scaled`` (N, d): what turns raw
+                           readings into the network's input and its output into m and m/s
 ``checkpoint.pt``          training state while the run is unfinished (deleted when done)
 ``done``                   written last: the run is complete
 =========================  ==============================================================

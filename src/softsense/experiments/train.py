@@ -45,6 +45,8 @@ class FrameSplits:
     dim: int
     position_std: np.ndarray
     target_norm: object
+    reading_norm: object = None
+    rest_scaled: np.ndarray | None = None
 
 
 def load_frames(path: str, split_seed: int = 0) -> FrameSplits:
@@ -71,6 +73,8 @@ def load_frames(path: str, split_seed: int = 0) -> FrameSplits:
         d,
         np.asarray(train.target_norm.std[:d], np.float64),
         train.target_norm,
+        train.reading_norm,
+        scaled.astype(np.float32),
     )
 
 
@@ -240,6 +244,24 @@ def _finish(cfg, folder, model, learner, data, curves, wall) -> dict:
     write_json(folder / "curves.json", curves)
     write_json(folder / "metrics.json", metrics)
     np.savez(folder / "latent_traversal.npz", **latent_traversal(model, data))
+    np.savez(
+        folder / "normalization.npz",
+        reading_mean=data.reading_norm.mean,
+        reading_std=data.reading_norm.std,
+        target_mean=data.target_norm.mean,
+        target_std=data.target_norm.std,
+        rest_scaled=data.rest_scaled,
+    )
+    write_json(
+        folder / "model.json",
+        {
+            "num_candidates": int(model.select.logits.numel()),
+            "num_targets": int(model.num_targets),
+            "dim": int(model.dim),
+            "latent": int(model.latent),
+            "estimator": cfg.estimator,
+        },
+    )
     torch.save(model.state_dict(), folder / "model.pt")
     (folder / "checkpoint.pt").unlink(missing_ok=True)
     (folder / "done").write_text("")
@@ -259,8 +281,10 @@ def contributions(model, data: FrameSplits, indices: list[int]) -> list[float]:
 
 def latent_traversal(model, data: FrameSplits) -> dict[str, np.ndarray]:
     """Decode one-hot latents scaled by `TRAVERSAL_VALUES`: ``positions`` (latent, steps, N_t, d)
-    in metres relative to the centre of mass, ``velocities`` likewise in m/s, ``values``,
-    ``rest`` (N_t, d)."""
+    in metres -- the decoded positions relative to the centre of mass, placed at the rest
+    pose's centre (the mean of the candidates' rest positions, which are a uniform sample of
+    equal-mass particles) so they overlay ``rest`` (N_t, d) --, ``velocities`` relative to the
+    centre of mass's velocity in m/s, and ``values``."""
     model.eval()
     d = data.dim
     eye = torch.eye(model.latent)
@@ -271,7 +295,7 @@ def latent_traversal(model, data: FrameSplits) -> dict[str, np.ndarray]:
         out = model.decode(z).numpy()
     state = data.target_norm.inverse(out).reshape(model.latent, len(TRAVERSAL_VALUES), -1, 2 * d)
     return {
-        "positions": state[..., :d].astype(np.float32),
+        "positions": (state[..., :d] + data.rest.mean(axis=0)).astype(np.float32),
         "velocities": state[..., d:].astype(np.float32),
         "values": TRAVERSAL_VALUES,
         "rest": data.rest,

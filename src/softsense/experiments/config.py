@@ -11,20 +11,52 @@ from dataclasses import dataclass, field
 #: Every placement method an experiment can compare (``learned`` is Algorithm 1).
 METHODS = ("learned", "random", "qr", "variance", "farthest_point", "manual", "full")
 
+#: Per-task defaults of the `RunConfig` fields left as None. Proprioception: chosen by the
+#: elephant2d ablation (docs/results.md); tactile: the paper's Adam 5e-4, minibatch 8,
+#: w_s = 0.01 (Section V-A), with fewer epochs than proprioception because one tactile
+#: sample is a whole 50-frame grasp.
+TASK_DEFAULTS = {
+    "proprioception": {
+        "epochs": 150,
+        "max_sparsify_epochs": 200,
+        "w_s": 1.0,
+        "batch_size": 16,
+        "lr": 1e-3,
+    },
+    "grasp-shape": {
+        "epochs": 60,
+        "max_sparsify_epochs": 100,
+        "w_s": 0.01,
+        "batch_size": 8,
+        "lr": 5e-4,
+    },
+    "grasp-stiffness": {
+        "epochs": 60,
+        "max_sparsify_epochs": 100,
+        "w_s": 0.01,
+        "batch_size": 8,
+        "lr": 5e-4,
+    },
+}
+
 
 @dataclass
 class RunConfig:
-    """One training run: a robot's motion dataset, a placement method, a budget and a seed.
+    """One training run: a task on a dataset, a placement method, a budget and a seed.
 
     Attributes:
-        robot: library robot name (the dataset's robot).
+        robot: library robot name (the dataset's robot; gripper2d for the tactile tasks).
         method: one of `METHODS`.
         budget: tau, the number of sensors (ignored by ``full``, which uses all N).
         seed: seeds the network initialisation, the mask sampling, minibatch order and the
             ``random`` placement; the train/val/test split is fixed by ``split_seed`` so that
             every seed and method is scored on the same test trajectories (a paired design).
-        data: path of the motion dataset store (``softsense data generate motion``).
+        data: path of the dataset store (``softsense data generate``): motion for
+            proprioception, grasp-shape / grasp-stiffness for the tactile tasks.
+        task: ``proprioception``, ``grasp-shape`` or ``grasp-stiffness`` (`tasks`).
         manual: placement JSON file for ``method = "manual"``.
+        epochs, max_sparsify_epochs, w_s, batch_size, lr: None = the task's default
+            (`TASK_DEFAULTS`).
         epochs: epochs of training with a fixed placement (every non-learned method; the
             learned method's fine-tuning after its placement is fixed), so the downstream
             network trains equally long on every placement.
@@ -36,7 +68,7 @@ class RunConfig:
             and ends by the paper's stopping rule.
         init_theta: every candidate's selection probability at the start (sigmoid of the
             initial logits W).
-        batch_size: frames per minibatch.
+        batch_size: frames (proprioception) or grasps (tactile) per minibatch.
         lr: Adam learning rate of the networks (paper: 1e-3).
         w_r: weight of the VAE's KL term (paper: 1e-4).
         latent: VAE latent size (paper: 8).
@@ -48,22 +80,28 @@ class RunConfig:
     budget: int
     seed: int
     data: str
+    task: str = "proprioception"
     manual: str | None = None
-    epochs: int = 150
+    epochs: int | None = None
     warmup_epochs: int = 10
-    max_sparsify_epochs: int = 200
-    w_s: float = 1.0
+    max_sparsify_epochs: int | None = None
+    w_s: float | None = None
     w_s_growth: float = 1.02
     logit_lr: float = 0.01
     estimator: str = "straight_through"
     init_theta: float = 0.95
-    batch_size: int = 16
-    lr: float = 1e-3
+    batch_size: int | None = None
+    lr: float | None = None
     w_r: float = 1e-4
     latent: int = 8
     split_seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.task not in TASK_DEFAULTS:
+            raise ValueError(f"unknown task {self.task!r}; choose from {', '.join(TASK_DEFAULTS)}")
+        for key, value in TASK_DEFAULTS[self.task].items():  # None = the task's default
+            if getattr(self, key) is None:
+                setattr(self, key, value)
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
         if self.method == "manual" and not self.manual:
@@ -73,13 +111,21 @@ class RunConfig:
         if self.budget < 1:
             raise ValueError(f"budget must be >= 1, got {self.budget}")
 
+    @property
+    def problem(self) -> str:
+        """The name a run is filed and reported under: the robot for proprioception, the
+        task (``grasp-shape``, ``grasp-stiffness``; robot gripper2d) for tactile runs."""
+        return self.robot if self.task == "proprioception" else self.task
+
 
 @dataclass
 class GridConfig:
-    """An experiment grid: every robot x budget x method x seed (``full`` once per robot and
-    seed). ``profile`` picks the motion dataset profile; datasets live in ``data_dir``
-    (default ``OUT/data``) and are generated there when missing. ``run`` holds the training
-    settings shared by every run (the fields of `RunConfig` after ``data``)."""
+    """An experiment grid: every task x robot x budget x method x seed (``full`` once per
+    problem and seed). The ``proprioception`` task runs on every robot of ``robots``; the
+    tactile tasks (``grasp-shape``, ``grasp-stiffness``) on gripper2d. ``profile`` picks the
+    dataset profile; datasets live in ``data_dir`` (default ``OUT/data``) and are generated
+    there when missing. ``run`` holds the training settings shared by every run (fields of
+    `RunConfig`; None values take the task's defaults)."""
 
     robots: list[str]
     budgets: list[int]
@@ -90,3 +136,4 @@ class GridConfig:
     data_dir: str | None = None
     manual_dir: str | None = None
     run: dict = field(default_factory=dict)
+    tasks: list[str] = field(default_factory=lambda: ["proprioception"])

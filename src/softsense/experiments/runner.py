@@ -17,14 +17,42 @@ from .config import METHODS, GridConfig, RunConfig
 from .layout import is_done, run_dir, write_json
 
 
-def dataset_path(grid: GridConfig, robot: str) -> Path:
-    """Where the grid's motion dataset of ``robot`` lives."""
+def dataset_path(grid: GridConfig, problem: str) -> Path:
+    """Where the grid's dataset of ``problem`` (a robot for proprioception, or a grasp task)
+    lives."""
     base = Path(grid.data_dir) if grid.data_dir else Path(grid.out) / "data"
-    return base / f"{robot}-motion-{grid.profile}.zarr"
+    if problem.startswith("grasp-"):
+        return base / f"{problem}-{grid.profile}.zarr"
+    return base / f"{problem}-motion-{grid.profile}.zarr"
+
+
+def _problems(grid: GridConfig) -> list[tuple[str, str, str]]:
+    """(task, robot, problem) of every problem of the grid."""
+    from .tasks import TASKS
+
+    unknown = [t for t in grid.tasks if t not in TASKS]
+    if unknown:
+        raise ValueError(f"unknown tasks {unknown}; choose from {', '.join(TASKS)}")
+    out = []
+    for task in grid.tasks:
+        if task == "proprioception":
+            out += [(task, robot, robot) for robot in grid.robots]
+        else:
+            out.append((task, "gripper2d", task))
+    return out
+
+
+def _candidates(task: str, profile: str) -> int:
+    from ..data import grasp, motion
+
+    profiles = motion.PROFILES if task == "proprioception" else grasp.PROFILES
+    if profile not in profiles:
+        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(profiles)}")
+    return profiles[profile].candidates
 
 
 def plan_runs(grid: GridConfig) -> list[RunConfig]:
-    """Every run of the grid; ``full`` once per robot and seed, with budget N (all the
+    """Every run of the grid; ``full`` once per problem and seed, with budget N (all the
     profile's candidates). Learned runs come first: they take longest, so the pool's tail is
     short."""
     unknown = [m for m in grid.methods if m not in METHODS]
@@ -32,22 +60,18 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
         raise ValueError(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
     if grid.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {grid.seeds}")
-    from ..data.motion import PROFILES
-
-    if grid.profile not in PROFILES:
-        raise ValueError(f"unknown profile {grid.profile!r}; choose one of {', '.join(PROFILES)}")
-    candidates = PROFILES[grid.profile].candidates
     runs = []
     order = sorted(grid.methods, key=lambda m: m != "learned")
-    for robot in grid.robots:
-        data = str(dataset_path(grid, robot))
+    for task, robot, problem in _problems(grid):
+        candidates = _candidates(task, grid.profile)
+        data = str(dataset_path(grid, problem))
         for method in order:
             budgets = [candidates] if method == "full" else grid.budgets
             for budget in budgets:
                 for seed in range(grid.seeds):
                     manual = None
                     if method == "manual":
-                        manual = str(_manual_file(grid, robot, budget))
+                        manual = str(_manual_file(grid, problem, budget))
                     runs.append(
                         RunConfig(
                             robot=robot,
@@ -55,6 +79,7 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
                             budget=budget,
                             seed=seed,
                             data=data,
+                            task=task,
                             manual=manual,
                             **grid.run,
                         )
@@ -62,29 +87,29 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
     return runs
 
 
-def _manual_file(grid: GridConfig, robot: str, budget: int) -> Path:
+def _manual_file(grid: GridConfig, problem: str, budget: int) -> Path:
     if not grid.manual_dir:
         raise ValueError(
             "method 'manual' needs --manual-dir, a folder of placement JSON files named "
-            "<robot>-tau<budget>.json (e.g. written with softsense pick)"
+            "<robot or task>-tau<budget>.json (e.g. written with softsense pick)"
         )
-    return Path(grid.manual_dir) / f"{robot}-tau{budget}.json"
+    return Path(grid.manual_dir) / f"{problem}-tau{budget}.json"
 
 
 def folder_of(grid: GridConfig, cfg: RunConfig) -> Path:
-    return run_dir(grid.out, cfg.robot, cfg.method, cfg.budget, cfg.seed)
+    return run_dir(grid.out, cfg.problem, cfg.method, cfg.budget, cfg.seed)
 
 
 def ensure_datasets(grid: GridConfig, workers: int | None, ray: str | None, progress: bool):
-    """Generate (or finish) the motion dataset of every robot of the grid."""
+    """Generate (or finish) the dataset of every problem of the grid."""
     from ..data.generate import generate
 
-    for robot in grid.robots:
+    for task, robot, problem in _problems(grid):
         generate(
-            "motion",
-            str(dataset_path(grid, robot)),
+            "motion" if task == "proprioception" else task,
+            str(dataset_path(grid, problem)),
             profile=grid.profile,
-            robot=robot,
+            robot=robot if task == "proprioception" else None,
             workers=workers,
             progress=progress,
             ray=ray,

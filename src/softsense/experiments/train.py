@@ -1,125 +1,47 @@
-"""Train one proprioception run (`RunConfig`) and write its folder (see `layout`).
+"""Train one run (`RunConfig`) of any task (`tasks`) and write its folder (see `layout`).
 
-The data: frames of a motion store (`FrameDataset`), each candidate a point
-``[strain (d), strain rate (d), rest position (d)]`` -- readings normalised with training-split
-statistics, rest positions centred and scaled to unit RMS radius. The model:
-`ProprioceptionVAE`. The placement: Algorithm 1 (``learned``, via `CoLearner`) or a fixed
-strategy (`softsense.placement.baselines`) whose placement then trains the same network for
-``epochs`` epochs. Every epoch is checkpointed; an interrupted run resumes at the next epoch
-and ends with the numbers of an uninterrupted one.
+The placement: Algorithm 1 (``learned``, via `CoLearner`) or a fixed strategy
+(`softsense.placement.baselines`, fitted on the training split only) whose placement then
+trains the same network for ``epochs`` epochs. Every epoch is checkpointed; an interrupted run
+resumes at the next epoch and ends with the numbers of an uninterrupted one.
 
-Errors (see `layout`) are computed in eval mode (deterministic mask, latent mean). For the
-learned method, the scores -- best validation epoch, minimum test error -- only count epochs
-after the placement is fixed: before that the network reads more than tau sensors.
+Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
+epoch. For the learned method, the scores -- best validation epoch, minimum test error -- only
+count epochs after the placement is fixed: before that the network reads more than tau sensors.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ..data.torch_datasets import FrameDataset
-from ..models import ProprioceptionVAE, proprioception_loss
 from ..placement import CoLearner, CoLearningConfig, Placement
 from ..placement.baselines import ManualPlacement, PlacementData, make_strategy
 from .config import RunConfig
 from .layout import write_json
+from .tasks import TaskData, latent_traversal, make_task
 
-TRAVERSAL_VALUES = np.linspace(-1.0, 1.0, 5)  # the paper's Fig. 4 range of latent activations
-
-
-@dataclass
-class FrameSplits:
-    """Points and targets of each split: ``points[s]`` (F, N, 3 d), ``targets[s]`` (F, N, 2 d)
-    float32 tensors; ``rest`` (N, d) metres; ``position_std`` (d,) metres, the normalisation
-    scale of the position targets (to report errors in mm)."""
-
-    points: dict[str, torch.Tensor]
-    targets: dict[str, torch.Tensor]
-    readings_train: np.ndarray
-    rest: np.ndarray
-    dim: int
-    position_std: np.ndarray
-    target_norm: object
-    reading_norm: object = None
-    rest_scaled: np.ndarray | None = None
+__all__ = ["fixed_placement", "latent_traversal", "load_task_data", "train_run"]
 
 
-def load_frames(path: str, split_seed: int = 0) -> FrameSplits:
-    """Load a motion store into train/val/test points and targets (split by trajectory)."""
-    train = FrameDataset(path, "train", seed=split_seed)
-    splits = {"train": train}
-    for name in ("val", "test"):
-        splits[name] = FrameDataset(path, name, splits=train.splits)
-    rest = train.rest_positions.astype(np.float32)
-    d = rest.shape[1]
-    centred = rest - rest.mean(axis=0)
-    scaled = centred / np.sqrt((centred**2).sum(axis=1).mean())
-    rest_t = torch.from_numpy(scaled.astype(np.float32))
-    points, targets = {}, {}
-    for name, ds in splits.items():
-        n = len(ds.readings)
-        points[name] = torch.cat([ds.readings, rest_t.expand(n, *rest_t.shape)], dim=-1)
-        targets[name] = ds.targets
-    return FrameSplits(
-        points,
-        targets,
-        train.readings.numpy(),
-        rest,
-        d,
-        np.asarray(train.target_norm.std[:d], np.float64),
-        train.target_norm,
-        train.reading_norm,
-        scaled.astype(np.float32),
-    )
+def load_task_data(cfg: RunConfig) -> TaskData:
+    """The run's data, split by trajectory with ``cfg.split_seed``."""
+    return make_task(cfg.task).load(cfg)
 
 
-def fixed_placement(cfg: RunConfig, data: FrameSplits) -> Placement:
+def fixed_placement(cfg: RunConfig, data: TaskData) -> Placement:
     """The placement of a non-learned method, from the training split only."""
-    n = data.points["train"].shape[1]
+    n = data.num_candidates
     pdata = PlacementData(readings=data.readings_train, rest_positions=data.rest, robot=cfg.robot)
     if cfg.method == "manual":
         return ManualPlacement(cfg.manual).fit(pdata, cfg.budget, cfg.seed)
     if cfg.method == "full":
         return make_strategy("full").fit(pdata, n, cfg.seed)
     return make_strategy(cfg.method).fit(pdata, cfg.budget, cfg.seed)
-
-
-def _errors(model, points, targets, mask=None, batch=256) -> float:
-    """Mean squared error (normalised units) in eval mode."""
-    model.eval()
-    total = 0.0
-    with torch.no_grad():
-        for i in range(0, len(points), batch):
-            recon, _, _ = model(points[i : i + batch], mask)
-            total += float(((recon - targets[i : i + batch]) ** 2).sum())
-    return total / max(targets.numel(), 1)
-
-
-def _position_rmse_mm(model, data: FrameSplits, split: str) -> float:
-    model.eval()
-    d = data.dim
-    with torch.no_grad():
-        recon, _, _ = model(data.points[split])
-    err = (recon - data.targets[split])[..., :d].numpy() * data.position_std
-    return float(np.sqrt((err**2).mean()) * 1000.0)
-
-
-def build_model(cfg: RunConfig, data: FrameSplits) -> ProprioceptionVAE:
-    n = data.points["train"].shape[1]
-    torch.manual_seed(cfg.seed)
-    return ProprioceptionVAE(
-        n,
-        data.targets["train"].shape[1],
-        data.dim,
-        latent=cfg.latent,
-        estimator=cfg.estimator,
-        init_logit=float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))),
-    )
 
 
 def train_run(
@@ -132,9 +54,11 @@ def train_run(
     folder.mkdir(parents=True, exist_ok=True)
     write_json(folder / "config.json", asdict(cfg))
     torch.set_num_threads(1)  # one run per core; runs in parallel are the faster way to scale
-    data = load_frames(cfg.data, cfg.split_seed)
-    model = build_model(cfg, data)
-    n = data.points["train"].shape[1]
+    task = make_task(cfg.task)
+    data = task.load(cfg)
+    n = data.num_candidates
+    torch.manual_seed(cfg.seed)
+    model = task.build(cfg, data, float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))))
     learned = cfg.method == "learned"
     budget = n if cfg.method == "full" else cfg.budget
     if budget > n:
@@ -152,9 +76,8 @@ def train_run(
     )
     mask = None
     if not learned:
-        placement = fixed_placement(cfg, data)
-        mask = torch.from_numpy(placement.mask(n))
-    learner = CoLearner(model, _task_loss(cfg.w_r), colearn, fixed_mask=mask)
+        mask = torch.from_numpy(fixed_placement(cfg, data).mask(n))
+    learner = CoLearner(model, task.loss(cfg), colearn, fixed_mask=mask)
     curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
     ckpt = folder / "checkpoint.pt"
     start = time.perf_counter()
@@ -168,7 +91,7 @@ def train_run(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(desc=f"{cfg.robot} {cfg.method} tau={cfg.budget} seed={cfg.seed}", unit="ep")
+        bar = tqdm(desc=f"{cfg.problem} {cfg.method} tau={cfg.budget} seed={cfg.seed}", unit="ep")
     trained = 0
     while not learner.done:
         perm = torch.randperm(len(x_train))
@@ -182,7 +105,9 @@ def train_run(
         curves["train_loss"].append(loss)
         curves["phase"].append({"warmup": 0, "sparsify": 1}.get(phase, 2))
         for split in ("train", "val", "test"):
-            curves[f"{split}_error"].append(_errors(model, data.points[split], data.targets[split]))
+            curves[f"{split}_error"].append(
+                task.error(model, data.points[split], data.targets[split])
+            )
         torch.set_rng_state(rng)
         state = {
             "learner": learner.state_dict(),
@@ -202,17 +127,10 @@ def train_run(
     if bar is not None:
         bar.close()
     wall = elapsed + time.perf_counter() - start
-    return _finish(cfg, folder, model, learner, data, curves, wall)
+    return _finish(cfg, folder, task, model, learner, data, curves, wall)
 
 
-def _task_loss(w_r: float):
-    def loss(model, batch):
-        return proprioception_loss(model, batch[0], batch[1], w_r)[0]
-
-    return loss
-
-
-def _finish(cfg, folder, model, learner, data, curves, wall) -> dict:
+def _finish(cfg, folder, task, model, learner, data, curves, wall) -> dict:
     placement = learner.placement(cfg.robot, cfg.method)
     placement.rest_positions = data.rest[placement.indices].round(6).tolist()
     if cfg.method != "learned":
@@ -224,6 +142,7 @@ def _finish(cfg, folder, model, learner, data, curves, wall) -> dict:
     test = np.asarray(curves["test_error"])[scored]
     best = int(scored[np.argmin(val)])
     metrics = {
+        "task": cfg.task,
         "min_test_error": float(test.min()),
         "test_error_at_best_val": float(curves["test_error"][best]),
         "best_val_error": float(curves["val_error"][best]),
@@ -233,9 +152,9 @@ def _finish(cfg, folder, model, learner, data, curves, wall) -> dict:
         "epochs": len(phase),
         "wall_s": float(wall),
     }
-    # The last epoch's network is the one saved; the report's pictures use it.
-    metrics["test_position_rmse_mm"] = _position_rmse_mm(model, data, "test")
-    metrics["contributions"] = contributions(model, data, placement.indices)
+    # The last epoch's network is the one saved; the task metrics and pictures use it.
+    metrics.update(task.finish(model, data, folder))
+    metrics["contributions"] = contributions(task, model, data, placement.indices)
     if cfg.method == "learned":
         metrics["converged"] = bool(learner.converged)
         metrics["phase1_epochs"] = int(learner.phase1_epochs)
@@ -243,60 +162,18 @@ def _finish(cfg, folder, model, learner, data, curves, wall) -> dict:
         np.save(folder / "theta.npy", np.stack(learner.thetas).astype(np.float32))
     write_json(folder / "curves.json", curves)
     write_json(folder / "metrics.json", metrics)
-    np.savez(folder / "latent_traversal.npz", **latent_traversal(model, data))
-    np.savez(
-        folder / "normalization.npz",
-        reading_mean=data.reading_norm.mean,
-        reading_std=data.reading_norm.std,
-        target_mean=data.target_norm.mean,
-        target_std=data.target_norm.std,
-        rest_scaled=data.rest_scaled,
-    )
-    write_json(
-        folder / "model.json",
-        {
-            "num_candidates": int(model.select.logits.numel()),
-            "num_targets": int(model.num_targets),
-            "dim": int(model.dim),
-            "latent": int(model.latent),
-            "estimator": cfg.estimator,
-        },
-    )
     torch.save(model.state_dict(), folder / "model.pt")
     (folder / "checkpoint.pt").unlink(missing_ok=True)
     (folder / "done").write_text("")
     return metrics
 
 
-def contributions(model, data: FrameSplits, indices: list[int]) -> list[float]:
+def contributions(task, model, data: TaskData, indices: list[int]) -> list[float]:
     """Fig. 4: test error with each selected sensor in turn switched off (``indices`` order)."""
-    n = data.points["test"].shape[1]
+    n = data.num_candidates
     out = []
     for k in indices:
         mask = torch.zeros(n)
         mask[[i for i in indices if i != k]] = 1.0
-        out.append(_errors(model, data.points["test"], data.targets["test"], mask))
+        out.append(task.error(model, data.points["test"], data.targets["test"], mask))
     return out
-
-
-def latent_traversal(model, data: FrameSplits) -> dict[str, np.ndarray]:
-    """Decode one-hot latents scaled by `TRAVERSAL_VALUES`: ``positions`` (latent, steps, N_t, d)
-    in metres -- the decoded positions relative to the centre of mass, placed at the rest
-    pose's centre (the mean of the candidates' rest positions, which are a uniform sample of
-    equal-mass particles) so they overlay ``rest`` (N_t, d) --, ``velocities`` relative to the
-    centre of mass's velocity in m/s, and ``values``."""
-    model.eval()
-    d = data.dim
-    eye = torch.eye(model.latent)
-    z = (eye[:, None, :] * torch.from_numpy(TRAVERSAL_VALUES).float()[None, :, None]).reshape(
-        -1, model.latent
-    )
-    with torch.no_grad():
-        out = model.decode(z).numpy()
-    state = data.target_norm.inverse(out).reshape(model.latent, len(TRAVERSAL_VALUES), -1, 2 * d)
-    return {
-        "positions": (state[..., :d] + data.rest.mean(axis=0)).astype(np.float32),
-        "velocities": state[..., d:].astype(np.float32),
-        "values": TRAVERSAL_VALUES,
-        "rest": data.rest,
-    }

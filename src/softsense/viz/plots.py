@@ -54,9 +54,14 @@ def _save(fig: Figure, path: str | Path) -> Path:
 
 
 def _robot_rest(robot_name: str) -> np.ndarray:
-    """(P, d) rest positions (m) of a library robot."""
+    """(P, d) rest positions (m) of a library robot; a tactile problem name (``grasp-shape``,
+    ``grasp-stiffness``) means the gripper as the grasp datasets build it."""
     from softsense.robots import make_robot  # viz sits right of robots in the flow
 
+    if robot_name.startswith("grasp-"):
+        from softsense.data.grasp import GRIPPER_PARAMS
+
+        return np.asarray(make_robot("gripper2d", **GRIPPER_PARAMS).x, np.float64)
     return np.asarray(make_robot(robot_name).x, np.float64)
 
 

@@ -1,0 +1,88 @@
+"""Tactile tasks: the PSFE + LSTM model, shape classification and stiffness regression runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from softsense.data import generate
+from softsense.experiments import GridConfig, RunConfig, plan_runs
+from softsense.experiments.layout import read_json
+from softsense.experiments.train import train_run
+from softsense.models import TactileLSTM
+
+
+def test_tactile_model_deployed_equals_masked_and_reads_every_frame():
+    torch.manual_seed(0)
+    model = TactileLSTM(num_candidates=20, dim=2, outputs=4)
+    chosen = torch.tensor([1, 4, 13])
+    mask = torch.zeros(20)
+    mask[chosen] = 1.0
+    model.select.fix(mask)
+    model.eval()
+    pts = torch.randn(3, 6, 20, 6)  # 3 grasps x 6 frames
+    out = model(pts)
+    assert out.shape == (3, 4)
+    torch.testing.assert_close(model.deploy(pts[:, :, chosen]), out, rtol=1e-5, atol=1e-6)
+    later = pts.clone()
+    later[:, 2, chosen] += 1.0  # an earlier frame changes the prediction: the LSTM reads it
+    assert not torch.allclose(model(later), out)
+    assert TactileLSTM(20, 2, outputs=1)(pts).shape == (3,)
+
+
+@pytest.fixture(scope="module")
+def grasp_stores(tmp_path_factory):
+    base = tmp_path_factory.mktemp("grasp")
+    paths = {}
+    for kind in ("grasp-shape", "grasp-stiffness"):
+        paths[kind] = str(base / f"{kind}.zarr")
+        generate(kind, paths[kind], profile="smoke", workers=1, progress=False)
+    return paths
+
+
+@pytest.mark.parametrize("method", ["learned", "random"])
+def test_shape_classification_run(grasp_stores, tmp_path, method):
+    cfg = RunConfig(
+        robot="gripper2d", method=method, budget=5, seed=0, data=grasp_stores["grasp-shape"],
+        task="grasp-shape", epochs=3, warmup_epochs=1, max_sparsify_epochs=2,
+    )  # fmt: skip
+    assert cfg.lr == 5e-4 and cfg.batch_size == 8 and cfg.w_s == 0.01  # the paper's settings
+    metrics = train_run(cfg, tmp_path / "run")
+    confusion = np.array(metrics["confusion"])
+    test_size = confusion.sum()
+    assert confusion.shape == (4, 4) and test_size >= 1
+    errors = test_size - np.trace(confusion)
+    # The reported error rate of the final network equals its confusion matrix.
+    assert metrics["final_test_error"] == pytest.approx(errors / test_size)
+    pred = np.load(tmp_path / "run" / "predictions.npz")
+    assert len(pred["truth"]) == test_size
+    assert read_json(tmp_path / "run" / "model.json")["outputs"] == 4
+
+
+def test_stiffness_regression_run(grasp_stores, tmp_path):
+    cfg = RunConfig(
+        robot="gripper2d", method="qr", budget=5, seed=0, data=grasp_stores["grasp-stiffness"],
+        task="grasp-stiffness", epochs=3,
+    )  # fmt: skip
+    metrics = train_run(cfg, tmp_path / "run")
+    pred = np.load(tmp_path / "run" / "predictions.npz")
+    truth, guess = pred["truth_log10_E"], pred["predicted_log10_E"]
+    assert np.all((truth >= 0) & (truth <= 4))  # log10 E in the profile's [0, 4]
+    rmse = float(np.sqrt(np.mean((guess - truth) ** 2)))
+    assert metrics["test_log10_E_rmse"] == pytest.approx(rmse, rel=1e-5)
+
+
+def test_grid_with_tactile_tasks_files_them_under_the_task():
+    grid = GridConfig(
+        robots=["arm2d"], budgets=[5, 10], methods=["learned", "random", "full"], seeds=2,
+        tasks=["proprioception", "grasp-shape", "grasp-stiffness"], profile="quick", out="x",
+    )  # fmt: skip
+    runs = plan_runs(grid)
+    problems = {r.problem for r in runs}
+    assert problems == {"arm2d", "grasp-shape", "grasp-stiffness"}
+    assert all(r.robot == "gripper2d" for r in runs if r.task != "proprioception")
+    assert len(runs) == 3 * (2 * 2 * 2 + 2)
+    assert {r.data.split("/")[-1] for r in runs if r.task == "grasp-shape"} == {
+        "grasp-shape-quick.zarr"
+    }

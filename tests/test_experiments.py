@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
 
 from softsense.cli import main
 from softsense.data import generate
@@ -114,3 +115,22 @@ def test_experiment_cli_runs_the_grid_skips_finished_runs_and_reports(tmp_path, 
     assert main(args) == 0  # a second invocation finds every run done
     assert {p: (p / "metrics.json").stat().st_mtime_ns for p in runs} == stamps
     assert (tmp_path / "exp" / "report.html").exists()
+
+
+def test_noise_is_fresh_in_training_and_fixed_for_scoring(motion_store, tmp_path):
+    from softsense.experiments.train import _noisy, load_task_data
+
+    cfg = _cfg(motion_store, "random", noise=0.01)
+    data = load_task_data(cfg)
+    clean = data.points["test"]
+    a, b = _noisy(clean, cfg), _noisy(clean, cfg)
+    d = clean.shape[-1] // 3
+    diff = (a - clean)[..., : 2 * d]
+    assert 0.005 < float(diff.std()) < 0.015  # 1 % of the (unit) channel std
+    assert torch.equal(a[..., 2 * d :], clean[..., 2 * d :])  # rest positions stay exact
+    assert not torch.equal(a, b)  # fresh draws
+    noisy = train_run(cfg, tmp_path / "noisy")
+    clean_run = train_run(replace(cfg, noise=0.0), tmp_path / "clean")
+    assert noisy["test_error_at_best_val"] != clean_run["test_error_at_best_val"]
+    with pytest.raises(ValueError, match="noise must be >= 0"):
+        replace(cfg, noise=-0.1)

@@ -5,9 +5,11 @@ Subcommands:
   robots      list the robot library
   show        draw a robot with its actuator groups and candidate sensors
   simulate    simulate a robot under its default periodic actuation -> video + summary
+  pick        a local web page on which a person chooses tau sensors (human baseline)
   data        generate / inspect / verify datasets (Zarr)
   experiment  proprioception grid: robots x budgets x placement methods x seeds
   report      tables, statistics and figures of an experiment folder
+  export      the deployed observer of a finished run (tau-sensor input) as ONNX
   bench sim   simulator throughput (particle-steps/s), forward and forward+backward
   bench train proprioception training throughput and deployed observer latency
 """
@@ -378,6 +380,86 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _add_pick(sub) -> None:
+    from .robots.library import ROBOTS
+
+    p = sub.add_parser(
+        "pick",
+        help="choose tau sensors by hand on a local web page (human baseline)",
+        description=f"Serve a web page on 127.0.0.1 (this machine only) that shows ROBOT "
+        f"({', '.join(ROBOTS)}) at rest with its candidate sensor sites (the datasets' 400, "
+        "seed 0) and a short video of its motion. The participant clicks exactly N sites and "
+        "presses Save; the placement JSON (strategy 'manual') is written to --out, named as "
+        "'softsense experiment --manual-dir' expects. Prints the URL to open; by default "
+        "opens it in the web browser and exits after the save.",
+    )
+    p.add_argument("robot", help="library robot name")
+    p.add_argument("--budget", type=int, required=True, help="N, the sensors to choose (tau)")
+    p.add_argument("--out", default=None, help="placement JSON to write (default: ROBOT-tauN.json)")
+    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: any free)")
+    p.add_argument(
+        "--participant", default=None, help="name or ID stored in the placement's settings"
+    )
+    p.add_argument("--no-browser", action="store_true", help="only print the URL")
+    p.add_argument(
+        "--exit-after-save",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="stop serving once a placement is saved (default: on)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=7200.0,
+        help="stop after this many seconds without a save (0: never; default: %(default)s)",
+    )
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help="simulated seconds of the motion video (default: one actuation period, "
+        "0.5 s to 1 s; 0: no video)",
+    )
+    p.add_argument("--device", default=None, help="warp device (default: cuda if present)")
+    p.set_defaults(func=cmd_pick)
+
+
+def cmd_pick(args) -> int:
+    from .viz.pick import default_out, serve_picker
+
+    out = Path(args.out) if args.out else default_out(args.robot, args.budget)
+    if out.exists():
+        print(f"softsense: note: {out} exists and will be overwritten on save", file=sys.stderr)
+    print(f"preparing {args.robot}: candidate sites and a motion video...", file=sys.stderr)
+    server = serve_picker(
+        args.robot,
+        args.budget,
+        out,
+        port=args.port,
+        open_browser=not args.no_browser,
+        participant=args.participant,
+        exit_after_save=args.exit_after_save,
+        timeout_s=args.timeout if args.timeout > 0 else None,
+        motion_s=args.seconds,
+        device=args.device,
+        progress=True,
+    )
+    print(f"open {server.url} to choose {args.budget} sensors on {args.robot} (Ctrl-C stops)")
+    sys.stdout.flush()
+    try:
+        server.wait()
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+    finally:
+        server.stop()
+    if server.saved:
+        print(f"wrote {out}")
+        return 0
+    if server.timed_out:
+        print(f"softsense: no placement saved within {args.timeout:g} s", file=sys.stderr)
+    return 1
+
+
 def _add_data(sub) -> None:
     p = sub.add_parser(
         "data",
@@ -474,7 +556,7 @@ def cmd_data_verify(args) -> int:
 
 
 def _add_experiment(sub) -> None:
-    from .experiments.config import METHODS, RunConfig
+    from .experiments.config import METHODS
 
     p = sub.add_parser(
         "experiment",
@@ -505,15 +587,26 @@ def _add_experiment(sub) -> None:
     )
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU cores)")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="run on Ray: address/auto/local")
-    defaults = RunConfig(robot="", method="random", budget=1, seed=0, data="")
     p.add_argument(
-        "--epochs", type=int, default=defaults.epochs, help="epochs with a fixed placement"
+        "--tasks",
+        nargs="+",
+        default=["proprioception"],
+        help="proprioception (on --robots), grasp-shape, grasp-stiffness (on gripper2d)",
     )
-    p.add_argument("--max-sparsify-epochs", type=int, default=defaults.max_sparsify_epochs)
-    p.add_argument("--warmup-epochs", type=int, default=defaults.warmup_epochs)
-    p.add_argument("--w-s", type=float, default=defaults.w_s, help="sparsity weight w_s")
     p.add_argument(
-        "--estimator", default=defaults.estimator, help="paper, straight_through, concrete"
+        "--epochs", type=int, default=None, help="epochs with a fixed placement (task default)"
+    )
+    p.add_argument("--max-sparsify-epochs", type=int, default=None, help="(task default)")
+    p.add_argument("--warmup-epochs", type=int, default=10)
+    p.add_argument("--w-s", type=float, default=None, help="sparsity weight w_s (task default)")
+    p.add_argument(
+        "--estimator", default="straight_through", help="paper, straight_through, concrete"
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        help="Gaussian read noise, fraction of each channel's std (paper Table IV: 0.01)",
     )
     p.add_argument("--no-report", action="store_true", help="skip writing the report")
     p.set_defaults(func=cmd_experiment)
@@ -540,12 +633,14 @@ def cmd_experiment(args) -> int:
         out=args.out,
         data_dir=args.data_dir,
         manual_dir=args.manual_dir,
+        tasks=args.tasks,
         run={
             "epochs": args.epochs,
             "max_sparsify_epochs": args.max_sparsify_epochs,
             "warmup_epochs": args.warmup_epochs,
             "w_s": args.w_s,
             "estimator": args.estimator,
+            "noise": args.noise,
         },
     )
     run_grid(grid, workers=args.workers, ray=args.ray)
@@ -567,6 +662,45 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _add_export(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export a finished run's deployed observer (ONNX) + its placement",
+        description="Export the observer of the finished run folder RUN as it runs on the "
+        "robot: it reads the raw readings of the tau placed sensors only (batch, tau, 2 d; "
+        "strain diagonal then strain-rate diagonal, sensors in ascending candidate order) and "
+        "returns the body state (batch, N_t, 2 d: positions relative to the centre of mass in "
+        "m, then velocities relative to its velocity in m/s) and the latent mean. Writes "
+        "OUT/observer.onnx, OUT/placement.json and OUT/observer.json (inputs, outputs, units, "
+        "sensor indices and rest positions). Needs pip install 'softsense[export]'.",
+    )
+    p.add_argument("run", help="finished run folder (OUT/runs/<robot>/<method>/tau<N>/seed<S>)")
+    p.add_argument("--format", default="onnx", help="export format; only onnx (the default)")
+    p.add_argument("--out", default=None, help="output folder (default: RUN/export)")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args) -> int:
+    from .experiments.export import export
+
+    out = Path(args.out) if args.out is not None else Path(args.run) / "export"
+    try:
+        info = export(args.run, args.format, out)
+    except ImportError as e:  # the optional extra is not installed
+        print(f"softsense: export failed: {e}", file=sys.stderr)
+        return 1
+    readings = info["inputs"][0]
+    shapes = ", ".join(f"{o['name']} {o['shape']}" for o in info["outputs"])
+    print(
+        f"{args.run}: {info['robot']} {info['method']} tau={info['budget']}, sensors "
+        f"{readings['sensor_indices']}"
+    )
+    print(f"  input readings {readings['shape']} -> {shapes} ({info['exporter']} exporter)")
+    for name in ("observer.onnx", "placement.json", "observer.json"):
+        print(f"wrote {out / name}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -579,8 +713,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_demo(sub)
     _add_robot_commands(sub)
+    _add_pick(sub)
     _add_data(sub)
     _add_experiment(sub)
+    _add_export(sub)
     _add_bench(sub)
     return parser
 

@@ -73,6 +73,11 @@ class RunConfig:
         w_r: weight of the VAE's KL term (paper: 1e-4).
         latent: VAE latent size (paper: 8).
         split_seed: seed of the split of trajectories into train/val/test (70/15/15).
+        noise: standard deviation of Gaussian read noise added to every strain and strain-rate
+            reading, as a fraction of the channel's standard deviation (paper, Table IV:
+            0.01). Training minibatches get fresh noise every step; the validation and test
+            noise is drawn once per run (seeded), so every epoch is scored on the same
+            readings.
     """
 
     robot: str
@@ -95,6 +100,7 @@ class RunConfig:
     w_r: float = 1e-4
     latent: int = 8
     split_seed: int = 0
+    noise: float = 0.0
 
     def __post_init__(self) -> None:
         if self.task not in TASK_DEFAULTS:
@@ -110,6 +116,10 @@ class RunConfig:
             raise ValueError(f"init_theta must lie in (0, 1), got {self.init_theta}")
         if self.budget < 1:
             raise ValueError(f"budget must be >= 1, got {self.budget}")
+        if self.noise < 0:
+            raise ValueError(
+                f"noise must be >= 0 (a fraction of the channel std), got {self.noise}"
+            )
 
     @property
     def problem(self) -> str:

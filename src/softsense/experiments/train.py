@@ -56,6 +56,8 @@ def train_run(
     torch.set_num_threads(1)  # one run per core; runs in parallel are the faster way to scale
     task = make_task(cfg.task)
     data = task.load(cfg)
+    if cfg.noise > 0:
+        _noisy_eval_splits(data, cfg)
     n = data.num_candidates
     torch.manual_seed(cfg.seed)
     model = task.build(cfg, data, float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))))
@@ -96,7 +98,10 @@ def train_run(
     while not learner.done:
         perm = torch.randperm(len(x_train))
         batches = [
-            (x_train[perm[i : i + cfg.batch_size]], y_train[perm[i : i + cfg.batch_size]])
+            (
+                _noisy(x_train[perm[i : i + cfg.batch_size]], cfg),
+                y_train[perm[i : i + cfg.batch_size]],
+            )
             for i in range(0, len(x_train), cfg.batch_size)
         ]
         phase = learner.phase
@@ -128,6 +133,26 @@ def train_run(
         bar.close()
     wall = elapsed + time.perf_counter() - start
     return _finish(cfg, folder, task, model, learner, data, curves, wall)
+
+
+def _noisy(points: torch.Tensor, cfg: RunConfig, generator=None) -> torch.Tensor:
+    """Points with Gaussian read noise on the readings (the first 2 d features; readings are
+    normalised by their channel std, so sigma = ``cfg.noise``); the rest positions stay exact."""
+    if cfg.noise <= 0:
+        return points
+    channels = 2 * (points.shape[-1] // 3)
+    noisy = points.clone()
+    noisy[..., :channels] += cfg.noise * torch.randn(
+        (*points.shape[:-1], channels), generator=generator
+    )
+    return noisy
+
+
+def _noisy_eval_splits(data: TaskData, cfg: RunConfig) -> None:
+    """Draw the validation and test noise once (seeded by the run's seed)."""
+    gen = torch.Generator().manual_seed(10_000 + cfg.seed)
+    for split in ("val", "test"):
+        data.points[split] = _noisy(data.points[split], cfg, gen)
 
 
 def _finish(cfg, folder, task, model, learner, data, curves, wall) -> dict:

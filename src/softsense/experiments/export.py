@@ -1,0 +1,449 @@
+"""Deployment: the observer of a finished run as it runs on the robot, and its ONNX export.
+
+A trained proprioception model reads **only the tau placed sensors**. `DeployedObserver` wraps
+the run's `ProprioceptionVAE` with everything that turns raw sensor readings into a body state
+in SI units, so nothing outside the exported graph has to know the training statistics:
+
+    raw readings (B, tau, 2 d)                           strain (1), strain rate (1/s)
+      -> (x - reading_mean) / reading_std                 per channel, training-split stats
+      -> append the sensors' scaled rest positions        (B, tau, 3 d) PSFE points
+      -> ProprioceptionVAE.deploy / observe               latent mean, decoder
+      -> y * target_std + target_mean                     (B, N_t, 2 d): m, then m/s
+
+The sensors come in the placement's order (ascending candidate index, ``placement.json``
+``indices``). The state output holds, per target particle, its position relative to the centre
+of mass (m) and then its velocity relative to the centre of mass's velocity (m/s).
+
+`export_onnx` writes ``observer.onnx`` (dynamic batch axis, normalisation baked in), a copy of
+``placement.json`` and ``observer.json`` describing the inputs and outputs. It needs the
+``export`` extra: ``pip install 'softsense[export]'`` (onnx, onnxruntime, onnxscript).
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..models import ProprioceptionVAE
+from ..placement import Placement
+from .layout import is_done, read_json, write_json
+
+__all__ = [
+    "EXPORTERS",
+    "FORMATS",
+    "OUTPUTS",
+    "DeployedObserver",
+    "RunFolderError",
+    "describe",
+    "export",
+    "export_onnx",
+    "load_observer",
+]
+
+#: Export formats `export` understands.
+FORMATS = ("onnx",)
+#: Outputs a `DeployedObserver` can return, in the order they are returned.
+OUTPUTS = ("state", "latent")
+#: Files of a finished run the observer is built from (see `layout`).
+REQUIRED_FILES = ("model.pt", "model.json", "placement.json", "normalization.npz")
+#: ONNX exporters `export_onnx` can use; ``auto`` tries ``dynamo`` and falls back to ``legacy``.
+EXPORTERS = ("auto", "dynamo", "legacy")
+
+_AXES = "xyz"
+
+
+class RunFolderError(ValueError):
+    """A run folder that cannot be deployed: missing, unfinished, or lacking a file."""
+
+
+def reading_channel_names(dim: int) -> list[str]:
+    """The ``2 d`` channels of one sensor: ``strain_xx, strain_yy, [strain_zz,] rate_xx, ...``
+    (the storage order of `softsense.sensing.channel_names`)."""
+    axes = _AXES[:dim]
+    return [f"strain_{a}{a}" for a in axes] + [f"rate_{a}{a}" for a in axes]
+
+
+def state_channel_names(dim: int) -> list[str]:
+    """The ``2 d`` channels of one target particle's state: ``x, y, [z,] vx, vy, [vz]``."""
+    axes = _AXES[:dim]
+    return list(axes) + [f"v{a}" for a in axes]
+
+
+class DeployedObserver(nn.Module):
+    """Raw readings of the tau placed sensors -> body state in m and m/s (and latent mean).
+
+    Args:
+        model: the trained `ProprioceptionVAE` (its selection layer is not used).
+        indices: (tau,) candidate indices of the placed sensors, ascending.
+        reading_mean, reading_std: (2 d,) training-split statistics of the raw readings.
+        target_mean, target_std: (2 d,) training-split statistics of the targets (m, m/s).
+        sensor_rest_scaled: (tau, d) the placed sensors' rest positions as the network saw
+            them (centred on the candidates' mean, scaled to unit RMS radius): the
+            ``rest_scaled`` rows of ``indices``.
+        outputs: which outputs `forward` returns, a subset of `OUTPUTS` in that order:
+            ``"state"`` (B, N_t, 2 d) and/or ``"latent"`` (B, latent) -- the VAE's latent mean,
+            the control observer's state. One output is returned as a tensor, two as a tuple.
+
+    ``forward(readings)``: ``readings`` (B, tau, 2 d) float32 -- per sensor, in ``indices``
+    order, the diagonal Green strain (d, dimensionless) then its rate (d, 1/s).
+    """
+
+    def __init__(
+        self,
+        model: ProprioceptionVAE,
+        indices: list[int],
+        reading_mean: np.ndarray,
+        reading_std: np.ndarray,
+        target_mean: np.ndarray,
+        target_std: np.ndarray,
+        sensor_rest_scaled: np.ndarray,
+        outputs: tuple[str, ...] = ("state",),
+    ) -> None:
+        super().__init__()
+        d = model.dim
+        outputs = tuple(outputs)
+        if (
+            not outputs
+            or any(o not in OUTPUTS for o in outputs)
+            or len(set(outputs)) < len(outputs)
+        ):
+            raise ValueError(f"outputs must be distinct names of {OUTPUTS}, got {outputs}")
+        self.outputs = tuple(o for o in OUTPUTS if o in outputs)
+        self.indices = [int(i) for i in indices]
+        if self.indices != sorted(set(self.indices)):
+            raise ValueError(f"sensor indices must be unique and ascending, got {self.indices}")
+        shapes = {
+            "reading_mean": (np.shape(reading_mean), (2 * d,)),
+            "reading_std": (np.shape(reading_std), (2 * d,)),
+            "target_mean": (np.shape(target_mean), (2 * d,)),
+            "target_std": (np.shape(target_std), (2 * d,)),
+            "sensor_rest_scaled": (np.shape(sensor_rest_scaled), (len(self.indices), d)),
+        }
+        for name, (got, want) in shapes.items():
+            if tuple(got) != want:
+                raise ValueError(f"{name} must have shape {want}, got {tuple(got)}")
+        self.model = model.eval()
+        self.dim, self.budget = d, len(self.indices)
+        self.num_targets, self.latent = model.num_targets, model.latent
+
+        def buf(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(x, np.float32))
+
+        self.register_buffer("reading_mean", buf(reading_mean))
+        self.register_buffer("reading_std", buf(reading_std))
+        self.register_buffer("target_mean", buf(target_mean))
+        self.register_buffer("target_std", buf(target_std))
+        self.register_buffer("sensor_rest_scaled", buf(sensor_rest_scaled))
+
+    def forward(self, readings: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
+        """(B, tau, 2 d) raw readings -> state (B, N_t, 2 d) [m, m/s] and/or latent
+        (B, latent), as chosen by ``outputs``."""
+        x = (readings - self.reading_mean) / self.reading_std
+        rest = self.sensor_rest_scaled.unsqueeze(0).expand(x.shape[0], -1, -1)
+        points = torch.cat([x, rest], dim=-1)  # (B, tau, 3 d)
+        z = self.model.observe(points)  # (B, latent): = model.deploy before its decoder
+        result = []
+        if "state" in self.outputs:
+            state = self.model.decode(z)  # (B, N_t, 2 d), normalised
+            result.append(state * self.target_std + self.target_mean)
+        if "latent" in self.outputs:
+            result.append(z)
+        return result[0] if len(result) == 1 else tuple(result)
+
+    @classmethod
+    def from_run(
+        cls, run_dir: str | Path, outputs: tuple[str, ...] = ("state",)
+    ) -> DeployedObserver:
+        """Build the observer of the finished run in ``run_dir`` (see `load_observer`)."""
+        return load_observer(run_dir, outputs)
+
+
+def check_run(run_dir: str | Path) -> Path:
+    """``run_dir`` as a Path, or `RunFolderError` saying why it cannot be deployed."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise RunFolderError(f"run folder {run} does not exist")
+    if not is_done(run):
+        raise RunFolderError(
+            f"run not finished: {run} has no 'done' file (it is still training, was "
+            "interrupted -- rerun it to resume --, or is not a run folder)"
+        )
+    missing = [f for f in REQUIRED_FILES if not (run / f).exists()]
+    if missing:
+        raise RunFolderError(f"run folder {run} lacks {', '.join(missing)}")
+    return run
+
+
+def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) -> DeployedObserver:
+    """The `DeployedObserver` of a finished run folder (``model.pt``, ``model.json``,
+    ``placement.json``, ``normalization.npz``; see `layout`), in eval mode on the CPU.
+
+    Raises `RunFolderError` (a ``ValueError``) naming the problem: the folder is missing, the
+    run is not finished (no ``done`` file), a file is missing, or the files disagree.
+    """
+    run = check_run(run_dir)
+    spec = read_json(run / "model.json")
+    task = spec.get("task", "proprioception")  # runs written before tasks existed lack it
+    if task != "proprioception":
+        raise RunFolderError(
+            f"{run} is a {task!r} run; only proprioception runs can be exported so far"
+        )
+    # model.json holds the constructor arguments plus metadata (``task``); an argument that
+    # shaped the network and is not a parameter here would fail `load_state_dict` below.
+    params = inspect.signature(ProprioceptionVAE).parameters
+    try:
+        model = ProprioceptionVAE(**{k: v for k, v in spec.items() if k in params})
+    except TypeError as e:
+        raise RunFolderError(f"{run / 'model.json'}: bad constructor arguments ({e})") from None
+    state = torch.load(run / "model.pt", map_location="cpu", weights_only=True)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise RunFolderError(f"{run / 'model.pt'} does not match model.json: {e}") from None
+    placement = Placement.load(run / "placement.json")
+    n = model.select.logits.numel()
+    placement.validate(n)
+    fixed = model.select.fixed_mask
+    if fixed.sum() > 0:
+        chosen = torch.nonzero(fixed > 0.5).flatten().tolist()
+        if chosen != placement.indices:
+            raise RunFolderError(
+                f"{run / 'placement.json'} indices {placement.indices} disagree with the "
+                f"model's fixed selection {chosen}"
+            )
+        model.select.fix(fixed.clone())  # the masked model then uses exactly this placement
+    with np.load(run / "normalization.npz") as norm:
+        stats = {k: norm[k] for k in norm.files}
+    need = ("reading_mean", "reading_std", "target_mean", "target_std", "rest_scaled")
+    lacking = [k for k in need if k not in stats]
+    if lacking:
+        raise RunFolderError(f"{run / 'normalization.npz'} lacks {', '.join(lacking)}")
+    if stats["rest_scaled"].shape[0] != n:
+        raise RunFolderError(
+            f"{run / 'normalization.npz'}: rest_scaled has {stats['rest_scaled'].shape[0]} "
+            f"rows for {n} candidates"
+        )
+    model.eval()
+    return DeployedObserver(
+        model,
+        placement.indices,
+        stats["reading_mean"],
+        stats["reading_std"],
+        stats["target_mean"],
+        stats["target_std"],
+        stats["rest_scaled"][placement.indices],
+        outputs,
+    )
+
+
+def _require(names: tuple[str, ...]) -> None:
+    """ImportError naming the missing packages of the ``export`` extra."""
+    missing = []
+    for name in names:
+        try:
+            __import__(name)
+        except ImportError:
+            missing.append(name)
+    if missing:
+        raise ImportError(
+            f"ONNX export needs {', '.join(missing)}: pip install 'softsense[export]'"
+        )
+
+
+def _torch_export(observer: DeployedObserver, example: torch.Tensor, path: Path, how: str) -> None:
+    """``torch.onnx.export`` with ``how`` = ``dynamo`` or ``legacy``; batch axis dynamic."""
+    names = list(observer.outputs)
+    # "torchvision is not installed. Skipping torchvision::nms" etc.: not ours to act on.
+    registration = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registration.level
+    registration.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            # Deprecation chatter of torch internals, and the legacy exporter's notice.
+            warnings.simplefilter("ignore")
+            if how == "dynamo":
+                torch.onnx.export(
+                    observer,
+                    (example,),
+                    str(path),
+                    input_names=["readings"],
+                    output_names=names,
+                    dynamo=True,
+                    dynamic_shapes=({0: torch.export.Dim("batch", min=1)},),
+                    external_data=False,  # one self-contained file
+                    verbose=False,
+                )
+            else:
+                torch.onnx.export(
+                    observer,
+                    (example,),
+                    str(path),
+                    input_names=["readings"],
+                    output_names=names,
+                    dynamo=False,
+                    dynamic_axes={n: {0: "batch"} for n in ["readings", *names]},
+                    opset_version=17,
+                )
+    finally:
+        registration.setLevel(level)
+
+
+def _verify(observer: DeployedObserver, path: Path, example: torch.Tensor) -> float:
+    """Max |ONNX Runtime - PyTorch| over every output on ``example``."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = session.run(None, {"readings": example.numpy()})
+    with torch.no_grad():
+        want = observer(example)
+    want = [want] if isinstance(want, torch.Tensor) else list(want)
+    return max(float(np.abs(g - w.numpy()).max()) for g, w in zip(got, want))
+
+
+def export_onnx(
+    run_dir: str | Path,
+    out_dir: str | Path,
+    outputs: tuple[str, ...] = OUTPUTS,
+    exporter: str = "auto",
+    verify: bool = True,
+) -> dict:
+    """Export the deployed observer of a finished run to ONNX.
+
+    Writes ``out_dir/observer.onnx`` (input ``readings`` (batch, tau, 2 d) float32; outputs
+    ``state`` (batch, N_t, 2 d) [m, m/s] and ``latent`` (batch, latent); dynamic batch axis;
+    normalisation included), ``out_dir/placement.json`` (a copy of the run's) and
+    ``out_dir/observer.json`` (the description this function returns).
+
+    Args:
+        run_dir: a finished run folder (see `layout`).
+        out_dir: where to write (created).
+        outputs: the graph's outputs, a subset of `OUTPUTS`.
+        exporter: ``dynamo`` (``torch.onnx.export(..., dynamo=True)``, needs onnxscript),
+            ``legacy`` (the TorchScript exporter, deprecated in torch >= 2.9) or ``auto``:
+            dynamo, falling back to legacy with a warning if it fails.
+        verify: run the exported graph in ONNX Runtime on a batch of synthetic readings and
+            raise ``RuntimeError`` if it differs from PyTorch by more than 1e-4 times the
+            outputs' largest magnitude (at least 1); the difference goes into ``observer.json``.
+    """
+    if exporter not in EXPORTERS:
+        raise ValueError(f"exporter must be one of {EXPORTERS}, got {exporter!r}")
+    run = check_run(run_dir)
+    observer = load_observer(run, outputs)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    onnx_path = out / "observer.onnx"
+    tau, d = observer.budget, observer.dim
+    # Readings spread like the training data; batch 3 so the tracer keeps the batch symbolic.
+    g = torch.Generator().manual_seed(0)
+    example = observer.reading_mean + observer.reading_std * torch.randn(3, tau, 2 * d, generator=g)
+    _require(
+        ("onnx",)
+        + (("onnxscript",) if exporter != "legacy" else ())
+        + (("onnxruntime",) if verify else ())
+    )
+    used = "legacy" if exporter == "legacy" else "dynamo"
+    try:
+        _torch_export(observer, example, onnx_path, used)
+    except Exception as e:
+        if exporter != "auto":
+            raise
+        warnings.warn(
+            f"dynamo ONNX export failed ({type(e).__name__}: {e}); using the legacy exporter",
+            stacklevel=2,
+        )
+        used = "legacy"
+        _torch_export(observer, example, onnx_path, used)
+    max_diff = None
+    if verify:
+        max_diff = _verify(observer, onnx_path, example)
+        with torch.no_grad():
+            scale = max(float(torch.as_tensor(o).abs().max()) for o in _as_list(observer(example)))
+        if not max_diff <= 1e-4 * max(scale, 1.0):
+            raise RuntimeError(
+                f"ONNX Runtime and PyTorch disagree by {max_diff:.3g} on {onnx_path} "
+                f"(outputs of scale {scale:.3g})"
+            )
+    shutil.copyfile(run / "placement.json", out / "placement.json")
+    description = describe(run, observer)
+    description["exporter"] = used
+    description["files"] = {"model": onnx_path.name, "placement": "placement.json"}
+    description["verification"] = {
+        "max_abs_difference_onnxruntime_vs_torch": max_diff,
+        "batch": int(example.shape[0]),
+    }
+    write_json(out / "observer.json", description)
+    return description
+
+
+def _as_list(x) -> list[torch.Tensor]:
+    return [x] if isinstance(x, torch.Tensor) else list(x)
+
+
+def describe(run_dir: str | Path, observer: DeployedObserver) -> dict:
+    """The JSON description of an observer's inputs and outputs (``observer.json``)."""
+    run = Path(run_dir)
+    placement = Placement.load(run / "placement.json")
+    config = read_json(run / "config.json") if (run / "config.json").exists() else {}
+    d, tau = observer.dim, observer.budget
+    io_outputs = []
+    if "state" in observer.outputs:
+        io_outputs.append(
+            {
+                "name": "state",
+                "shape": ["batch", observer.num_targets, 2 * d],
+                "dtype": "float32",
+                "channels": state_channel_names(d),
+                "units": ["m"] * d + ["m/s"] * d,
+                "description": "per target particle: position relative to the centre of mass "
+                "(m), then velocity relative to the centre of mass's velocity (m/s)",
+            }
+        )
+    if "latent" in observer.outputs:
+        io_outputs.append(
+            {
+                "name": "latent",
+                "shape": ["batch", observer.latent],
+                "dtype": "float32",
+                "units": "dimensionless",
+                "description": "mean of the VAE's latent Gaussian (the control observer's state)",
+            }
+        )
+    return {
+        "format": "onnx",
+        "robot": placement.robot or config.get("robot", ""),
+        "method": config.get("method", placement.strategy),
+        "budget": tau,
+        "seed": config.get("seed"),
+        "dim": d,
+        "inputs": [
+            {
+                "name": "readings",
+                "shape": ["batch", tau, 2 * d],
+                "dtype": "float32",
+                "channels": reading_channel_names(d),
+                "units": ["1"] * d + ["1/s"] * d,
+                "description": "raw readings of the placed sensors, one row per sensor in the "
+                "order of sensor_indices: diagonal Green strain, then its time derivative. "
+                "Normalisation happens inside the graph.",
+                "sensor_indices": list(observer.indices),
+                "sensor_rest_positions_m": placement.rest_positions,
+            }
+        ],
+        "outputs": io_outputs,
+    }
+
+
+def export(run_dir: str | Path, format: str = "onnx", out_dir: str | Path | None = None) -> dict:
+    """Export a finished run in ``format`` (one of `FORMATS`) to ``out_dir`` (default:
+    ``run_dir/export``); returns the written description."""
+    if format not in FORMATS:
+        raise ValueError(f"unsupported export format {format!r}; supported: {', '.join(FORMATS)}")
+    out = Path(out_dir) if out_dir is not None else Path(run_dir) / "export"
+    return export_onnx(run_dir, out)

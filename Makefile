@@ -30,10 +30,18 @@ demo: $(VENV)/.installed
 	$(VENV)/bin/softsense experiment --robots elephant2d --budgets 5 \
 		--methods learned random qr --seeds 3 --profile quick --out demo-output
 
-test: $(VENV)/.installed-test
+test: $(VENV)/.installed-test chromium
 	$(VENV)/bin/ruff check src tests benchmarks examples
 	$(VENV)/bin/ruff format --check src tests benchmarks examples
 	$(PY) -m pytest
+
+# Headless Chromium for the end-to-end browser test of `softsense pick` (tests/test_pick.py):
+# Debian's package, installed when `chromium` is not on PATH (CI runs as root). Without it that
+# test fails, so install it by hand where apt-get is not available.
+.PHONY: chromium
+chromium:
+	@command -v chromium >/dev/null || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
 
 lint: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks examples

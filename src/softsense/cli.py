@@ -9,6 +9,7 @@ Subcommands:
   data        generate / inspect / verify datasets (Zarr)
   experiment  proprioception grid: robots x budgets x placement methods x seeds
   report      tables, statistics and figures of an experiment folder
+  control     walk with a controller that reads only tau sensors through the learned observer
   export      the deployed observer of a finished run (tau-sensor input) as ONNX
   bench sim   simulator throughput (particle-steps/s), forward and forward+backward
   bench train proprioception training throughput and deployed observer latency
@@ -701,6 +702,54 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _add_control(sub) -> None:
+    p = sub.add_parser(
+        "control",
+        help="closed-loop walking from tau sensors through the learned observer",
+        description="Train proprioception on ROBOT with a learned placement of --sensors "
+        "sensors (or reuse it), freeze its encoder as the observer, and optimise, through the "
+        "differentiable simulator, a small MLP from the 8-d latent to the actuation, so the "
+        "robot walks towards +x. Compared with a blind controller (constant input) and the "
+        "open-loop sinusoid controller at the same number of iterations. Writes "
+        "OUT/control.json, closed_loop.gif, latent.png and distance.png.",
+    )
+    p.add_argument("robot", help="a legged library robot (biped2d, elephant2d, ...)")
+    p.add_argument("--sensors", type=int, default=20, help="tau (default: %(default)s)")
+    p.add_argument("--out", default="control-output", help="output folder (default: %(default)s)")
+    p.add_argument("--seconds", type=float, default=0.5, help="simulated time per rollout")
+    p.add_argument("--iterations", type=int, default=30, help="gradient iterations per controller")
+    p.add_argument("--interval", type=float, default=0.01, help="control interval in s")
+    p.add_argument("--lr", type=float, default=0.01, help="Adam learning rate of the MLP")
+    p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
+    p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
+    p.add_argument("--workers", type=int, default=None, help="data generation processes")
+    p.set_defaults(func=cmd_control)
+
+
+def cmd_control(args) -> int:
+    from .control.run import run_control
+
+    if args.sensors < 1 or args.iterations < 1 or args.seconds <= 0 or args.interval <= 0:
+        raise ValueError("--sensors and --iterations must be >= 1, --seconds and --interval > 0")
+    summary = run_control(
+        args.robot,
+        args.sensors,
+        args.out,
+        seconds=args.seconds,
+        iterations=args.iterations,
+        interval_s=args.interval,
+        lr=args.lr,
+        data=args.data,
+        workers=args.workers,
+        profile=args.profile,
+    )
+    print(f"{'controller':<14}{'distance (cm)':>14}")
+    for name, c in summary["controllers"].items():
+        print(f"{name:<14}{100 * c['final_distance_m']:>14.2f}")
+    print(f"wrote {Path(args.out) / 'control.json'}, closed_loop.gif, latent.png, distance.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -716,6 +765,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_pick(sub)
     _add_data(sub)
     _add_experiment(sub)
+    _add_control(sub)
     _add_export(sub)
     _add_bench(sub)
     return parser

@@ -19,6 +19,7 @@ from .strain import (
     sensor_launch_spec,
     sensor_readings,
     sensor_readings_numpy,
+    sensor_readings_torch,
     strain_kernels,
 )
 
@@ -37,5 +38,6 @@ __all__ = [
     "sensor_launch_spec",
     "sensor_readings",
     "sensor_readings_numpy",
+    "sensor_readings_torch",
     "strain_kernels",
 ]

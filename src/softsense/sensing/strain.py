@@ -301,3 +301,17 @@ def sensor_readings_numpy(F: np.ndarray, C: np.ndarray) -> np.ndarray:
     D = C + np.swapaxes(C, -1, -2)
     rate = dtype.type(0.5) * np.einsum("...ka,...kl,...la->...a", F, D, F)
     return np.concatenate([strain, rate], axis=-1).astype(dtype, copy=False)
+
+
+def sensor_readings_torch(F, C):
+    """`sensor_readings_numpy` in PyTorch, differentiable with respect to ``F`` and ``C``
+    (..., P, d, d) -> (..., P, 2 d): how a torch controller reads its sensors from the states
+    the torch bridge (`softsense.sim.torch_bridge.simulate`) returns."""
+    import torch
+
+    d = F.shape[-1]
+    H = F - torch.eye(d, dtype=F.dtype, device=F.device)
+    strain = torch.diagonal(H, dim1=-2, dim2=-1) + 0.5 * (H * H).sum(dim=-2)
+    D = C + C.transpose(-1, -2)
+    rate = 0.5 * torch.einsum("...ka,...kl,...la->...a", F, D, F)
+    return torch.cat([strain, rate], dim=-1)

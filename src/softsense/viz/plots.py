@@ -344,3 +344,37 @@ def latent_traversal_picture(
     fig.colorbar(sc, ax=axes, shrink=0.8, label="displacement from rest (m)")
     fig.suptitle("latent traversal (rows: latent dimension, columns: activation)", fontsize=9)
     return _save(fig, path)
+
+
+def latent_trajectory_plot(latents: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """(K, latent) observer states along a rollout, projected on their first two principal
+    components (a cyclic gait draws a loop)."""
+    z = np.asarray(latents, np.float64)
+    z = z - z.mean(axis=0)
+    pcs = np.linalg.svd(z, full_matrices=False)[2][:2]
+    xy = z @ pcs.T
+    if xy.shape[1] == 1:
+        xy = np.concatenate([xy, np.zeros_like(xy)], axis=1)
+    fig = _figure(4.5, 4.0)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(xy[:, 0], xy[:, 1], "-o", ms=2, lw=1, color="#3b6ea8")
+    ax.plot(xy[0, 0], xy[0, 1], "o", color="#2a9d4b", label="start")
+    ax.set_xlabel("latent PC 1")
+    ax.set_ylabel("latent PC 2")
+    ax.set_title(title or "observer latent trajectory", fontsize=10)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def curves_plot(
+    series: dict[str, Sequence[float]], path: str | Path, xlabel: str, ylabel: str
+) -> Path:
+    """One line per named series (e.g. distance per optimisation iteration)."""
+    fig = _figure(5.0, 3.5)
+    ax = fig.add_subplot(1, 1, 1)
+    for name, values in series.items():
+        ax.plot(np.asarray(values, np.float64), label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    return _save(fig, path)

@@ -1,0 +1,177 @@
+"""Walk with a controller that sees only the placed sensors, through the learned observer.
+
+Every ``interval`` simulation steps the strain and strain-rate readings of the tau placed
+sensors (`sensor_readings_torch` on the particles' F and C) go through the frozen encoder of a
+proprioception run (`DeployedObserver`, latent mean, 8-d) to a small MLP that sets the
+actuation of every actuator group (tanh, held for the interval). Nothing else reaches the
+controller: no clock, no positions. The controller's weights are optimised with Adam by
+differentiating the distance walked through the simulator (`torch_bridge.simulate`, one call
+per interval), the sensors and the frozen encoder.
+
+Baselines, with the same number of gradient iterations: the *blind* controller -- the same MLP
+fed a constant input instead of the latent, so its actuation is constant in time -- and the
+open-loop sinusoid controller of the motion datasets (`data.motion`, backtracking Adam).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..data.motion import BASIS, BacktrackingAdam, Task, actuation_from, adam_moments
+from ..data.motion import loss_and_gradient as open_loop_loss_and_gradient
+from ..sensing import sensor_readings_torch
+from ..sim.adjoint import CheckpointedRollout
+from ..sim.torch_bridge import simulate
+
+
+class LatentController(nn.Module):
+    """(B, latent) observer state -> (B, G) actuation in [-1, 1]. ``blind=True`` replaces the
+    input by a constant (ones), the baseline that cannot see the robot."""
+
+    def __init__(self, latent: int, groups: int, hidden: int = 32, blind: bool = False) -> None:
+        super().__init__()
+        self.blind = blind
+        self.net = nn.Sequential(nn.Linear(latent, hidden), nn.Tanh(), nn.Linear(hidden, groups))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        if self.blind:
+            z = torch.ones_like(z)
+        return torch.tanh(self.net(z))
+
+
+@dataclass
+class ClosedLoopResult:
+    """``distance`` (iterations,) m walked by the centre of mass towards +x per iteration;
+    ``latents`` (intervals, latent) and ``actuation`` (steps, G) of the last rollout."""
+
+    distance: list[float]
+    latents: np.ndarray
+    actuation: np.ndarray
+    settings: dict = field(default_factory=dict)
+
+
+def closed_loop_rollout(
+    model,
+    state,
+    observer,
+    controller: LatentController,
+    sensors: np.ndarray,
+    steps: int,
+    interval: int,
+    engines: list[CheckpointedRollout] | None = None,
+):
+    """Run the closed loop for ``steps`` steps; returns (final x (P, d) tensor, latents
+    (K, latent) tensor, actuation (steps, G) tensor). ``sensors``: particle indices of the
+    placed sensors in the observer's order. ``engines``: one reusable `CheckpointedRollout`
+    per interval (each interval's backward is pending until the loss is differentiated)."""
+    x = torch.from_numpy(state.x.numpy()).double()
+    v = torch.from_numpy(state.v.numpy()).double()
+    C = torch.from_numpy(state.C.numpy()).double()
+    F = torch.from_numpy(state.F.numpy()).double()
+    idx = torch.from_numpy(np.asarray(sensors, np.int64))
+    obs_dtype = next(observer.parameters()).dtype
+    ctrl_dtype = next(controller.parameters()).dtype
+    latents, acts = [], []
+    for k, start in enumerate(range(0, steps, interval)):
+        n = min(interval, steps - start)
+        readings = sensor_readings_torch(F[idx], C[idx]).to(obs_dtype)[None]  # (1, tau, 2 d)
+        z = observer(readings)  # (1, latent)
+        a = controller(z.to(ctrl_dtype))[0].double()  # (G,)
+        latents.append(z[0])
+        act = a.expand(n, -1)
+        acts.append(act)
+        engine = engines[k] if engines is not None else None
+        x, v, C, F = (t[-1] for t in simulate(model, x, v, act, C0=C, F0=F, engine=engine))
+    return x, torch.stack(latents), torch.cat(acts)
+
+
+def _com_x(model, x: torch.Tensor) -> torch.Tensor:
+    mass = torch.from_numpy(model.mass.numpy()).double()
+    return (mass * x[:, 0]).sum() / mass.sum()
+
+
+def optimise_closed_loop(
+    model,
+    state,
+    observer,
+    sensors: np.ndarray,
+    steps: int,
+    interval: int,
+    iterations: int = 30,
+    lr: float = 0.01,
+    blind: bool = False,
+    seed: int = 0,
+    progress=None,
+) -> ClosedLoopResult:
+    """Adam on the controller's weights to maximise the distance walked in ``steps`` steps."""
+    torch.manual_seed(seed)
+    for p in observer.parameters():  # the observer is frozen: only the controller learns
+        p.requires_grad_(False)
+    latent = observer(torch.zeros(1, len(sensors), 2 * model.dim)).shape[-1]
+    controller = LatentController(latent, model.num_groups, blind=blind)
+    opt = torch.optim.Adam(controller.parameters(), lr=lr)
+    engines = [CheckpointedRollout(model) for _ in range(0, steps, interval)]
+    x0 = _com_x(model, torch.from_numpy(state.x.numpy()).double())
+    distance = []
+    for _ in range(iterations):
+        x, z, act = closed_loop_rollout(
+            model, state, observer, controller, sensors, steps, interval, engines
+        )
+        walked = _com_x(model, x) - x0
+        opt.zero_grad()
+        (-walked).backward()
+        opt.step()
+        distance.append(float(walked.detach()))
+        if progress is not None:
+            progress(distance[-1])
+    with torch.no_grad():  # the final controller's rollout (after the last step)
+        x, z, act = closed_loop_rollout(
+            model, state, observer, controller, sensors, steps, interval, engines
+        )
+    distance.append(float(_com_x(model, x) - x0))
+    return ClosedLoopResult(
+        distance,
+        z.detach().numpy(),
+        act.detach().numpy(),
+        {"lr": lr, "interval": interval, "steps": steps, "blind": blind, "seed": seed},
+    )
+
+
+def optimise_open_loop(
+    robot,
+    model,
+    state,
+    steps: int,
+    iterations: int = 30,
+    lr: float = 0.1,
+    seed: int = 0,
+    progress=None,
+) -> ClosedLoopResult:
+    """The open-loop sinusoid controller of the motion datasets, optimised for distance with
+    the same iteration budget (backtracking Adam from a seeded random start)."""
+    rng = np.random.default_rng([seed, 1])
+    task = Task(robot, model, state, rng)
+    weights = rng.normal(0.0, 0.5, size=(model.num_groups, BASIS + 1))
+    search = BacktrackingAdam(weights, lr)
+    roll = CheckpointedRollout(model)
+    x0 = float(-task(state.x.numpy())[0])
+    distance = []
+    for _ in range(iterations):
+        w = search.weights
+        loss, grad, _ = open_loop_loss_and_gradient(
+            roll, state, task, w, steps, robot.frequency, [steps]
+        )
+        search.update(loss, w, adam_moments(search.moments, grad))
+        distance.append(-loss - x0)
+        if progress is not None:
+            progress(distance[-1])
+    best_loss, best_w, _ = search.best
+    distance.append(-best_loss - x0)  # the controller kept: the best one found
+    act, _ = actuation_from(best_w, steps, model.dt, robot.frequency)
+    return ClosedLoopResult(
+        distance, np.zeros((0, 0)), act, {"lr": lr, "steps": steps, "seed": seed}
+    )

@@ -1,0 +1,100 @@
+"""Closed-loop control: gradients through simulator, sensors and frozen encoder; only the
+placed sensors reach the controller; the end-to-end command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from softsense.cli import main
+from softsense.control import LatentController, closed_loop_rollout
+from softsense.experiments.export import DeployedObserver
+from softsense.models import ProprioceptionVAE
+from softsense.robots import crawler2d
+
+
+def _scene():
+    model, state = crawler2d(res=32).finalize(precision="float64")
+    return model, state
+
+
+def _observer(tau: int, dim: int = 2) -> DeployedObserver:
+    torch.manual_seed(0)
+    vae = ProprioceptionVAE(num_candidates=tau, num_targets=5, dim=dim)
+    vae.select.fix(torch.ones(tau))
+    one = np.ones(2 * dim)
+    obs = DeployedObserver(
+        vae, list(range(tau)), 0 * one, 0.01 * one, 0 * one, one,
+        np.linspace(-1, 1, tau * dim).reshape(tau, dim), outputs=("latent",),
+    ).double()  # fmt: skip
+    for p in obs.parameters():
+        p.requires_grad_(False)
+    return obs
+
+
+def test_closed_loop_gradient_matches_finite_differences():
+    """d(distance)/d(controller weight) through the simulator, the strain readings and the
+    frozen encoder, against central differences (float64 simulation)."""
+    model, state = _scene()
+    sensors = np.array([3, 40, 90, 150])  # of 155 particles
+    obs = _observer(len(sensors))
+    torch.manual_seed(1)
+    ctrl = LatentController(8, model.num_groups).double()
+    mass = torch.from_numpy(model.mass.numpy())
+
+    def distance() -> torch.Tensor:
+        x, _, _ = closed_loop_rollout(model, state, obs, ctrl, sensors, steps=60, interval=20)
+        return (mass * x[:, 0]).sum() / mass.sum()
+
+    weight = ctrl.net[0].weight
+    distance().backward()
+    analytic = weight.grad[2, 3].item()
+    h = 1e-4
+    with torch.no_grad():
+        weight[2, 3] += h
+        up = distance().item()
+        weight[2, 3] -= 2 * h
+        down = distance().item()
+    numeric = (up - down) / (2 * h)
+    assert abs(numeric) > 1e-9  # the weight does move the robot within 60 steps
+    assert analytic == pytest.approx(numeric, rel=1e-3)
+
+
+def test_only_the_placed_sensors_reach_the_controller_and_blind_is_constant():
+    model, state = _scene()
+    sensors = np.array([10, 20, 30])
+    obs = _observer(3)
+    ctrl = LatentController(8, model.num_groups).double()
+    _, z, act = closed_loop_rollout(model, state, obs, ctrl, sensors, steps=80, interval=20)
+    assert z.shape == (4, 8) and act.shape == (80, model.num_groups)
+    F = state.F.numpy()
+    F[11] += 0.05  # a particle that is not a sensor: the controller cannot see it
+    state.F.assign(F)
+    _, z_other, _ = closed_loop_rollout(model, state, obs, ctrl, sensors, steps=20, interval=20)
+    torch.testing.assert_close(z_other[0], z[0])
+    F[20] += 0.05  # a sensor
+    state.F.assign(F)
+    _, z_sensor, _ = closed_loop_rollout(model, state, obs, ctrl, sensors, steps=20, interval=20)
+    assert not torch.allclose(z_sensor[0], z[0])
+    blind = LatentController(8, model.num_groups, blind=True).double()
+    _, _, act_blind = closed_loop_rollout(model, state, obs, blind, sensors, 80, 20)
+    assert torch.allclose(act_blind, act_blind[:1].expand_as(act_blind))
+    assert not torch.allclose(act, act[:1].expand_as(act))  # the closed loop reacts
+
+
+def test_control_command_end_to_end(tmp_path, capsys):
+    out = tmp_path / "ctl"
+    args = ["control", "biped2d", "--sensors", "3", "--profile", "smoke", "--seconds", "0.02",
+            "--iterations", "2", "--out", str(out), "--workers", "1"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((out / "control.json").read_text())
+    assert set(summary["controllers"]) == {"closed_loop", "blind", "open_loop"}
+    for c in summary["controllers"].values():
+        assert len(c["distance_per_iteration_m"]) == 2 and np.isfinite(c["final_distance_m"])
+    assert len(summary["sensor_particles"]) == 3
+    for name in ("closed_loop.gif", "latent.png", "distance.png"):
+        assert (out / name).stat().st_size > 0
+    assert "closed_loop" in capsys.readouterr().out

@@ -1,0 +1,399 @@
+"""``softsense pick`` end to end: a real headless Chromium clicks candidate dots and saves.
+
+The browser is Debian's ``chromium`` (``make test`` installs it where apt-get exists), driven
+through the Chrome DevTools Protocol over ``--remote-debugging-pipe``: CDP messages are
+NUL-terminated JSON on the browser's file descriptors 3 (in) and 4 (out), here the child's
+stdin/stdout moved there by ``/bin/sh``. No WebSocket, no port, no extra package. Clicks are
+``Input.dispatchMouseEvent`` presses at a dot's centre on screen, so they go through the
+browser's hit testing and fire real DOM click events.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import shutil
+import socket
+import subprocess
+import tempfile
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from softsense.data.motion import PROFILES as MOTION_PROFILES
+from softsense.data.motion import dataset_meta
+from softsense.placement import PlacementData
+from softsense.placement.baselines import ManualPlacement
+from softsense.placement.placement import Placement
+from softsense.robots.library import make_robot
+from softsense.sensing.candidates import choose_candidates
+from softsense.viz.frames import project
+from softsense.viz.pick import build_pick_data, picker_candidates, serve_picker
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ROBOT = "biped2d"
+BUDGET = 3
+MOTION_S = 0.2  # a short video keeps the server start at a few seconds
+
+
+class CDPError(RuntimeError):
+    """A CDP command answered with an error, or the browser went silent."""
+
+
+class Chromium:
+    """Headless Chromium with one page, driven through CDP over ``--remote-debugging-pipe``."""
+
+    def __init__(self, width: int = 1280, height: int = 900, timeout: float = 20.0) -> None:
+        self.timeout = timeout
+        self.profile = tempfile.mkdtemp(prefix="softsense-chromium-")
+        self.log = open(Path(self.profile) / "stderr.log", "wb")  # noqa: SIM115 (closed in close)
+        args = [
+            CHROMIUM,
+            "--headless",
+            "--no-sandbox",  # root in CI
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--disable-extensions",
+            "--disable-background-networking",
+            "--no-first-run",
+            "--no-default-browser-check",
+            "--mute-audio",
+            f"--user-data-dir={self.profile}",
+            f"--window-size={width},{height}",
+            "--remote-debugging-pipe",
+            "about:blank",
+        ]
+        # The pipe protocol reads fd 3 and writes fd 4: move our stdin/stdout pipes there.
+        self.proc = subprocess.Popen(
+            ["/bin/sh", "-c", 'exec 3<&0 4>&1 0</dev/null 1>&2; exec "$@"', "sh", *args],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self.log,
+            start_new_session=True,
+        )
+        self._next_id = 0
+        self._replies: dict[int, queue.Queue] = {}
+        self._events: queue.Queue = queue.Queue()
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self.session: str | None = None
+        try:
+            target = self.send("Target.createTarget", {"url": "about:blank"})["targetId"]
+            self.session = self.send(
+                "Target.attachToTarget", {"targetId": target, "flatten": True}
+            )["sessionId"]
+            self.call("Page.enable")
+            self.call("Runtime.enable")
+        except Exception:
+            self.close()
+            raise
+
+    def _read(self) -> None:
+        buf = b""
+        while True:
+            chunk = self.proc.stdout.read1(65536)
+            if not chunk:
+                return
+            buf += chunk
+            *messages, buf = buf.split(b"\0")
+            for raw in messages:
+                msg = json.loads(raw)
+                if "id" in msg and msg["id"] in self._replies:
+                    self._replies[msg["id"]].put(msg)
+                else:
+                    self._events.put(msg)
+
+    def send(self, method: str, params: dict | None = None, session: str | None = None) -> dict:
+        """One CDP command (to the browser, or to ``session``); returns its result."""
+        with self._lock:
+            self._next_id += 1
+            mid = self._next_id
+            box: queue.Queue = queue.Queue()
+            self._replies[mid] = box
+            msg = {"id": mid, "method": method, "params": params or {}}
+            if session:
+                msg["sessionId"] = session
+            self.proc.stdin.write(json.dumps(msg).encode() + b"\0")
+            self.proc.stdin.flush()
+        try:
+            reply = box.get(timeout=self.timeout)
+        except queue.Empty:
+            raise CDPError(f"no answer to {method} within {self.timeout} s") from None
+        finally:
+            self._replies.pop(mid, None)
+        if "error" in reply:
+            raise CDPError(f"{method}: {reply['error']}")
+        return reply.get("result", {})
+
+    def call(self, method: str, params: dict | None = None) -> dict:
+        """A CDP command to the page."""
+        return self.send(method, params, session=self.session)
+
+    def eval(self, expression: str):
+        """Evaluate JS in the page (promises awaited) and return its JSON value."""
+        r = self.call(
+            "Runtime.evaluate",
+            {"expression": expression, "returnByValue": True, "awaitPromise": True},
+        )
+        if "exceptionDetails" in r:
+            raise CDPError(f"JS error in {expression!r}: {r['exceptionDetails']}")
+        return r["result"].get("value")
+
+    def wait_for(self, expression: str, timeout: float = 10.0):
+        """Poll a JS expression until it is truthy; return its value."""
+        deadline = time.monotonic() + timeout
+        while True:
+            value = self.eval(expression)
+            if value:
+                return value
+            if time.monotonic() > deadline:
+                raise CDPError(f"timed out waiting for {expression!r}")
+            time.sleep(0.05)
+
+    def goto(self, url: str) -> None:
+        self.call("Page.navigate", {"url": url})
+        self.wait_for(f"location.href === {json.dumps(url)} && document.readyState === 'complete'")
+
+    def click_at(self, x: float, y: float) -> None:
+        """A left mouse click at viewport CSS pixel (x, y)."""
+        for kind in ("mousePressed", "mouseReleased"):
+            self.call(
+                "Input.dispatchMouseEvent",
+                {"type": kind, "x": x, "y": y, "button": "left", "clickCount": 1},
+            )
+
+    def click(self, selector: str) -> None:
+        """Scroll ``selector`` into view and click its centre like a person would."""
+        box = self.eval(
+            f"(() => {{ const el = document.querySelector({json.dumps(selector)});"
+            " el.scrollIntoView({block: 'center', inline: 'center'});"
+            " const r = el.getBoundingClientRect();"
+            " return [r.left + r.width / 2, r.top + r.height / 2]; })()"
+        )
+        self.click_at(*box)
+
+    def screenshot(self, path: str | Path) -> Path:
+        import base64
+
+        data = self.call("Page.captureScreenshot", {"format": "png"})["data"]
+        path = Path(path)
+        path.write_bytes(base64.b64decode(data))
+        return path
+
+    def close(self) -> None:
+        """Kill the browser (its whole process group) and remove its profile."""
+        try:
+            os.killpg(self.proc.pid, 9)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
+        for f in (self.proc.stdin, self.proc.stdout, self.log):
+            try:
+                f.close()
+            except OSError:
+                pass
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+
+def _require_chromium() -> None:
+    # Not a skip: a missing browser is a missing install step, and must show up as a failure.
+    if CHROMIUM is None:
+        pytest.fail("chromium is not installed: `make test` installs Debian's chromium package")
+
+
+@pytest.fixture(scope="module")
+def video_cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("pick-video")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    _require_chromium()
+    b = Chromium()
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def _post(url: str, body: dict | bytes, content_type: str = "application/json"):
+    data = body if isinstance(body, bytes) else json.dumps(body).encode()
+    req = urllib.request.Request(url + "save", data=data, method="POST")
+    req.add_header("Content-Type", content_type)
+    return urllib.request.urlopen(req, timeout=10)
+
+
+def _free_dots(browser: Chromium, count: int, apart: float = 40.0) -> list[int]:
+    """``count`` candidates at least ``apart`` CSS px from each other whose dot centre
+    hit-tests to the dot itself (so a click there lands on it, even once the chosen dots
+    grow)."""
+    hits = browser.eval(
+        "Array.from(document.querySelectorAll('.cand')).map(el => {"
+        " const r = el.getBoundingClientRect();"
+        " const x = r.left + r.width / 2, y = r.top + r.height / 2;"
+        " return document.elementFromPoint(x, y) === el ? [Number(el.dataset.index), x, y] : null;"
+        "}).filter(h => h)"
+    )
+    assert len(hits) > 300, "most candidate dots should be clickable"
+    picked: list[list[float]] = []
+    for h in hits[:: max(1, len(hits) // 50)] + hits:
+        if all(np.hypot(h[1] - p[1], h[2] - p[2]) >= apart for p in picked):
+            picked.append(h)
+        if len(picked) == count:
+            return [int(p[0]) for p in picked]
+    raise AssertionError(f"fewer than {count} dots lie {apart} px apart")
+
+
+def test_person_clicks_sensors_and_saves(tmp_path, video_cache, browser):
+    out = tmp_path / "study" / f"{ROBOT}-tau{BUDGET}.json"
+    server = serve_picker(
+        ROBOT,
+        BUDGET,
+        out,
+        port=0,
+        participant="tester",
+        exit_after_save=True,
+        timeout_s=120,
+        motion_s=MOTION_S,
+        cache_dir=video_cache,
+    )
+    try:
+        browser.goto(server.url)
+        counter = "document.getElementById('counter').textContent"
+        save_disabled = "document.getElementById('save').disabled"
+        assert browser.eval(counter) == f"0 of {BUDGET} chosen"
+        assert browser.eval("document.querySelectorAll('.cand').length") == 400
+        assert browser.eval("document.getElementById('motion').naturalWidth") > 0
+        assert "strain sensors" in browser.eval("document.getElementById('task').textContent")
+
+        picks = _free_dots(browser, BUDGET + 1)
+        # A click toggles: choose and un-choose one dot.
+        browser.click(f"#cand-{picks[-1]}")
+        assert browser.eval(counter) == f"1 of {BUDGET} chosen"
+        browser.click(f"#cand-{picks[-1]}")
+        assert browser.eval(counter) == f"0 of {BUDGET} chosen"
+
+        for k, i in enumerate(picks[:BUDGET]):
+            assert browser.eval(save_disabled) is True, f"Save enabled at {k} of {BUDGET}"
+            browser.click(f"#cand-{i}")
+            assert browser.eval(counter) == f"{k + 1} of {BUDGET} chosen"
+            assert browser.eval(f"document.getElementById('cand-{i}').classList.contains('on')")
+        assert browser.eval(save_disabled) is False
+        # A further dot is refused while N are chosen.
+        browser.click(f"#cand-{picks[-1]}")
+        assert browser.eval(counter) == f"{BUDGET} of {BUDGET} chosen"
+        assert not out.exists()
+
+        browser.click("#save")
+        status = browser.wait_for(
+            "(t => t.startsWith('saved to') && t)(document.getElementById('status').textContent)"
+        )
+        assert status == f"saved to {out.resolve()}"
+        assert server.wait(timeout=10), "the server should stop by itself after the save"
+    finally:
+        server.stop()
+
+    p = Placement.load(out)
+    assert p.indices == sorted(picks[:BUDGET])
+    assert p.budget == BUDGET and p.strategy == "manual" and p.robot == ROBOT
+    robot = make_robot(ROBOT)
+    cand = choose_candidates(robot.num_particles, 400, seed=0, exclude=robot.clamped_indices)
+    np.testing.assert_allclose(p.rest_positions, robot.x[cand[p.indices]], atol=1e-6)
+    assert p.settings["tool"] == "softsense pick"
+    assert p.settings["participant"] == "tester"
+    assert p.settings["particles"] == cand[p.indices].tolist()
+    # The file is what `softsense experiment --manual-dir` accepts for this robot's dataset.
+    meta = dataset_meta(robot, MOTION_PROFILES["quick"])
+    data = PlacementData(
+        readings=np.zeros((4, 400, 4), np.float32),
+        rest_positions=np.asarray(meta["candidate_rest_positions"]),
+        robot=ROBOT,
+    )
+    assert ManualPlacement(out).fit(data, BUDGET).indices == p.indices
+    # Stopped means stopped: nothing answers on the port any more.
+    with pytest.raises(OSError):
+        urllib.request.urlopen(server.url, timeout=2)
+
+
+def test_server_validates_and_listens_on_loopback_only(tmp_path, video_cache):
+    out = tmp_path / "picked.json"
+    with serve_picker(ROBOT, BUDGET, out, motion_s=MOTION_S, cache_dir=video_cache) as server:
+        assert server.host == "127.0.0.1"
+        assert server._httpd.socket.getsockname()[0] == "127.0.0.1"
+        assert server.port > 0 and server.url == f"http://127.0.0.1:{server.port}/"
+        page = urllib.request.urlopen(server.url, timeout=10).read().decode()
+        assert f"0 of {BUDGET} chosen" in page and "https://" not in page  # self-contained
+
+        bad = [
+            {"indices": [1, 2]},  # too few
+            {"indices": [1, 2, 3, 4]},  # too many
+            {"indices": [5, 5, 7]},  # duplicates
+            {"indices": [0, 1, 400]},  # out of range
+            {"indices": [0, 1, True]},  # not integers
+            {"nothing": 1},
+        ]
+        for body in bad:
+            with pytest.raises(urllib.error.HTTPError) as e:
+                _post(server.url, body)
+            assert e.value.code == 400, body
+            assert json.loads(e.value.read())["ok"] is False
+        with pytest.raises(urllib.error.HTTPError) as e:
+            _post(server.url, b"{not json")
+        assert e.value.code == 400
+        with pytest.raises(urllib.error.HTTPError) as e:  # a cross-site form post
+            _post(server.url, b'{"indices": [0, 1, 2]}', content_type="text/plain")
+        assert e.value.code == 415
+        assert not out.exists() and not server.saved
+
+        # A good POST is written (the server keeps running without exit_after_save).
+        answer = json.loads(_post(server.url, {"indices": [9, 3, 6]}).read())
+        assert answer["ok"] and answer["path"] == str(out.resolve())
+        assert Placement.load(out).indices == [3, 6, 9]
+        assert server.running
+    assert not server.running
+
+
+def test_port_in_use_is_a_clean_error(tmp_path, video_cache):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        with pytest.raises(ValueError, match="cannot listen"):
+            serve_picker(ROBOT, 2, tmp_path / "x.json", port=s.getsockname()[1], motion_s=0)
+
+
+def test_page_data_uses_dataset_candidates_and_projects_3d():
+    with pytest.raises(ValueError, match="budget"):
+        build_pick_data(ROBOT, 0, motion_s=0)
+    robot = make_robot("arm3d")
+    data = build_pick_data("arm3d", 4, motion_s=0)
+    cand = choose_candidates(robot.num_particles, 400, seed=0, exclude=robot.clamped_indices)
+    np.testing.assert_array_equal(data.candidates, cand)
+    np.testing.assert_array_equal(picker_candidates(robot), cand)
+    assert not np.isin(cand, robot.clamped_indices).any()
+    assert data.rest_positions.shape == (400, 3) and data.video is None
+    # The dots follow the oblique projection: +x to the right, +y up on the picture.
+    uv, depth = project(robot.x)
+    order = np.argsort(uv[cand, 0])
+    assert np.all(np.diff(data.dots[order, 0]) >= 0)
+    order = np.argsort(uv[cand, 1])
+    assert np.all(np.diff(data.dots[order, 1]) <= 0)
+    np.testing.assert_allclose(data.dots[:, 2], depth[cand])
+
+
+def test_pick_cli_parses(tmp_path):
+    from softsense.cli import build_parser
+
+    args = build_parser().parse_args(["pick", ROBOT, "--budget", "3", "--no-browser"])
+    assert args.func.__name__ == "cmd_pick"
+    assert args.budget == 3 and args.out is None and args.port == 0
+    assert args.exit_after_save is True and args.no_browser is True

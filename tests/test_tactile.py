@@ -86,3 +86,21 @@ def test_grid_with_tactile_tasks_files_them_under_the_task():
     assert {r.data.split("/")[-1] for r in runs if r.task == "grasp-shape"} == {
         "grasp-shape-quick.zarr"
     }
+
+
+def test_report_of_tactile_runs_shows_confusion_and_stiffness(grasp_stores, tmp_path):
+    from softsense.experiments.layout import run_dir
+    from softsense.experiments.report import write_report
+
+    for task in ("grasp-shape", "grasp-stiffness"):
+        for method in ("learned", "random"):
+            cfg = RunConfig(
+                robot="gripper2d", method=method, budget=5, seed=0, data=grasp_stores[task],
+                task=task, epochs=2, warmup_epochs=1, max_sparsify_epochs=1,
+            )  # fmt: skip
+            train_run(cfg, run_dir(tmp_path, cfg.problem, method, 5, 0))
+    md = write_report(tmp_path).read_text()
+    assert "| grasp-shape | 5 |" in md and "| grasp-stiffness | 5 |" in md
+    assert "grasp-shape_learned_tau5_seed0_confusion.png" in md
+    assert "grasp-stiffness_random_tau5_seed0_stiffness.png" in md
+    assert (tmp_path / "report_files" / "grasp-shape_learned_tau5_seed0_confusion.png").exists()

@@ -413,6 +413,8 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
     if not drew:
         md += [f"_No {REFERENCE} run of {robot} recorded contributions._", ""]
 
+    if robot.startswith("grasp-"):
+        return md + _tactile_figures(robot, mine, figs)
     md += ["### Latent traversal", ""]
     run = _pick(mine, lambda r: r.method == REFERENCE and r.traversal_path is not None)
     if run is None:
@@ -428,6 +430,51 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
             ),
             "",
         ]
+    return md
+
+
+def _tactile_figures(problem: str, mine: list[RunRecord], figs: _Figures) -> list[str]:
+    """Fig. 3-style content of a tactile problem: confusion matrices (shape) or predicted
+    against true stiffness, per budget and method, seed 0 (or the lowest seed)."""
+    from softsense.viz import plots
+
+    from ..data.grasp import SHAPE_CLASSES
+
+    shape = problem == "grasp-shape"
+    md = ["### Confusion matrices" if shape else "### Predicted stiffness", ""]
+    drew = False
+    for tau in sorted({r.tau for r in mine}):
+        for method in sorted({r.method for r in mine if r.tau == tau}, key=method_sort_key):
+            run = _pick(mine, lambda r, t=tau, m=method: r.tau == t and r.method == m)
+            title = f"{method}, tau = {tau}, seed {run.seed}"
+            name = f"{_safe(problem)}_{_safe(method)}_tau{tau}_seed{run.seed}"
+            if shape and "confusion" in run.metrics:
+                md += [
+                    figs.draw(
+                        f"{name}_confusion.png",
+                        lambda p, r=run, t=title: plots.confusion_plot(
+                            r.metrics["confusion"], SHAPE_CLASSES, p, t
+                        ),
+                        f"{problem} confusion {title}",
+                    ),
+                    "",
+                ]
+                drew = True
+            pred = run.path / "predictions.npz"
+            if not shape and pred.exists():
+                with np.load(pred) as f:
+                    truth, guess = f["truth_log10_E"], f["predicted_log10_E"]
+                md += [
+                    figs.draw(
+                        f"{name}_stiffness.png",
+                        lambda p, a=truth, b=guess, t=title: plots.stiffness_scatter(a, b, p, t),
+                        f"{problem} stiffness {title}",
+                    ),
+                    "",
+                ]
+                drew = True
+    if not drew:
+        md += ["_No run recorded test predictions._", ""]
     return md
 
 

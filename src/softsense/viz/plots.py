@@ -378,3 +378,38 @@ def curves_plot(
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def confusion_plot(
+    confusion: Sequence[Sequence[int]], classes: Sequence[str], path: str | Path, title: str = ""
+) -> Path:
+    """A confusion matrix (rows: true class, columns: predicted) with counts (Fig. 3b)."""
+    m = np.asarray(confusion, np.float64)
+    fig = _figure(3.4, 3.2)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.imshow(m / np.maximum(m.sum(axis=1, keepdims=True), 1), cmap="Blues", vmin=0, vmax=1)
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            ax.text(j, i, f"{int(m[i, j])}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(len(classes)), classes, fontsize=7, rotation=30)
+    ax.set_yticks(range(len(classes)), classes, fontsize=7)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def stiffness_scatter(
+    truth: np.ndarray, predicted: np.ndarray, path: str | Path, title: str = ""
+) -> Path:
+    """Predicted against true log10 E of the test grasps (Fig. 3e)."""
+    fig = _figure(3.4, 3.2)
+    ax = fig.add_subplot(1, 1, 1)
+    lo = float(min(np.min(truth), np.min(predicted)))
+    hi = float(max(np.max(truth), np.max(predicted)))
+    ax.plot([lo, hi], [lo, hi], color="#999999", lw=1)
+    ax.scatter(truth, predicted, s=8, color="#3b6ea8")
+    ax.set_xlabel("true log10 E (Pa)")
+    ax.set_ylabel("predicted log10 E (Pa)")
+    ax.set_title(title, fontsize=9)
+    return _save(fig, path)

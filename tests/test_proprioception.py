@@ -70,3 +70,13 @@ def test_learns_a_planted_low_dimensional_body_state():
     with torch.no_grad():
         mse = proprioception_loss(model, pts[500:], targets[500:])[1]
     assert mse < 0.1  # targets have unit variance: > 90% explained on held-out frames
+
+
+def test_train_benchmark_reports_its_figures_and_machine():
+    from softsense.bench.train_bench import run_train_benchmark
+
+    r = run_train_benchmark(dim=3, candidates=40, budget=4, batch=4, steps=2)
+    for key in ("train_frames_per_s_sparsify", "train_frames_per_s_fixed"):
+        assert r[key] > 0
+    assert 0 < r["observer_latency_ms_median"] <= r["observer_latency_ms_p99"]
+    assert r["candidates"] == 40 and r["budget"] == 4 and r["dim"] == 3 and r["machine"]

@@ -94,6 +94,8 @@ def test_control_command_end_to_end(tmp_path, capsys):
     assert set(summary["controllers"]) == {"closed_loop", "blind", "open_loop"}
     for c in summary["controllers"].values():
         assert len(c["distance_per_iteration_m"]) == 2 and np.isfinite(c["final_distance_m"])
+        # The controller kept is the best one evaluated (its rollout is deterministic).
+        assert c["final_distance_m"] == pytest.approx(max(c["distance_per_iteration_m"]))
     assert len(summary["sensor_particles"]) == 3
     for name in ("closed_loop.gif", "latent.png", "distance.png"):
         assert (out / name).stat().st_size > 0

@@ -45,8 +45,9 @@ class LatentController(nn.Module):
 
 @dataclass
 class ClosedLoopResult:
-    """``distance`` (iterations,) m walked by the centre of mass towards +x per iteration;
-    ``latents`` (intervals, latent) and ``actuation`` (steps, G) of the last rollout."""
+    """``distance`` (iterations + 1,) m walked by the centre of mass towards +x at each
+    iteration, then by the controller kept (the best evaluated); ``latents`` (intervals,
+    latent) and ``actuation`` (steps, G) of that controller's rollout."""
 
     distance: list[float]
     latents: np.ndarray
@@ -117,18 +118,24 @@ def optimise_closed_loop(
     engines = [CheckpointedRollout(model) for _ in range(0, steps, interval)]
     x0 = _com_x(model, torch.from_numpy(state.x.numpy()).double())
     distance = []
+    best = (-np.inf, None)
     for _ in range(iterations):
         x, z, act = closed_loop_rollout(
             model, state, observer, controller, sensors, steps, interval, engines
         )
         walked = _com_x(model, x) - x0
+        if float(walked) > best[0]:  # evaluated before this step changes the weights
+            best = (float(walked), {k: v.clone() for k, v in controller.state_dict().items()})
         opt.zero_grad()
         (-walked).backward()
         opt.step()
         distance.append(float(walked.detach()))
         if progress is not None:
             progress(distance[-1])
-    with torch.no_grad():  # the final controller's rollout (after the last step)
+    # Like the open-loop baseline, the controller kept is the best one evaluated (the walk is
+    # chaotic in the weights, so the last Adam step is often not the best).
+    controller.load_state_dict(best[1])
+    with torch.no_grad():
         x, z, act = closed_loop_rollout(
             model, state, observer, controller, sensors, steps, interval, engines
         )

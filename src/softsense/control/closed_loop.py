@@ -124,8 +124,11 @@ def optimise_closed_loop(
             model, state, observer, controller, sensors, steps, interval, engines
         )
         walked = _com_x(model, x) - x0
-        if float(walked) > best[0]:  # evaluated before this step changes the weights
-            best = (float(walked), {k: v.clone() for k, v in controller.state_dict().items()})
+        if float(walked.detach()) > best[0]:  # evaluated before this step changes the weights
+            best = (
+                float(walked.detach()),
+                {k: v.clone() for k, v in controller.state_dict().items()},
+            )
         opt.zero_grad()
         (-walked).backward()
         opt.step()

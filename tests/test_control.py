@@ -21,13 +21,13 @@ def _scene():
     return model, state
 
 
-def _observer(tau: int, dim: int = 2) -> DeployedObserver:
+def _observer(tau: int, dim: int = 2, reading_std: float = 0.01) -> DeployedObserver:
     torch.manual_seed(0)
     vae = ProprioceptionVAE(num_candidates=tau, num_targets=5, dim=dim)
     vae.select.fix(torch.ones(tau))
     one = np.ones(2 * dim)
     obs = DeployedObserver(
-        vae, list(range(tau)), 0 * one, 0.01 * one, 0 * one, one,
+        vae, list(range(tau)), 0 * one, reading_std * one, 0 * one, one,
         np.linspace(-1, 1, tau * dim).reshape(tau, dim), outputs=("latent",),
     ).double()  # fmt: skip
     for p in obs.parameters():
@@ -100,3 +100,20 @@ def test_control_command_end_to_end(tmp_path, capsys):
     for name in ("closed_loop.gif", "latent.png", "distance.png"):
         assert (out / name).stat().st_size > 0
     assert "closed_loop" in capsys.readouterr().out
+
+
+def test_imitation_fits_the_gait_from_the_observed_latents():
+    from softsense.control import imitate
+
+    model, state = _scene()
+    sensors = np.array([3, 40, 90, 150])
+    obs = _observer(len(sensors))
+    t = np.arange(200)[:, None] * model.dt
+    gait = 0.6 * np.sin(2 * np.pi * 4.0 * t + np.arange(model.num_groups)[None, :])
+    ctrl, rms = imitate(model, state, obs, sensors, gait, interval=20, epochs=1500)
+    assert rms < 0.05  # 10 control steps, distinct latents: the MLP can fit them
+    _, _, act = closed_loop_rollout(model, state, obs, ctrl.double(), sensors, 200, 20)
+    # In closed loop it plays the gait back (interval means): the body follows the recorded
+    # trajectory, so it sees the recorded latents again.
+    means = gait.reshape(10, 20, -1).mean(axis=1)
+    assert np.abs(act.detach().numpy()[::20] - means).max() < 0.01

@@ -8,6 +8,7 @@ from .closed_loop import (
     ClosedLoopResult,
     LatentController,
     closed_loop_rollout,
+    imitate,
     optimise_closed_loop,
     optimise_open_loop,
 )
@@ -16,6 +17,7 @@ __all__ = [
     "ClosedLoopResult",
     "LatentController",
     "closed_loop_rollout",
+    "imitate",
     "optimise_closed_loop",
     "optimise_open_loop",
 ]

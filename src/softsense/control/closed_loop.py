@@ -107,13 +107,16 @@ def optimise_closed_loop(
     blind: bool = False,
     seed: int = 0,
     progress=None,
+    controller: LatentController | None = None,
 ) -> ClosedLoopResult:
-    """Adam on the controller's weights to maximise the distance walked in ``steps`` steps."""
+    """Adam on the controller's weights to maximise the distance walked in ``steps`` steps,
+    from a fresh seeded controller or from ``controller`` (e.g. one from `imitate`)."""
     torch.manual_seed(seed)
     for p in observer.parameters():  # the observer is frozen: only the controller learns
         p.requires_grad_(False)
     latent = observer(torch.zeros(1, len(sensors), 2 * model.dim)).shape[-1]
-    controller = LatentController(latent, model.num_groups, blind=blind)
+    if controller is None:
+        controller = LatentController(latent, model.num_groups, blind=blind)
     opt = torch.optim.Adam(controller.parameters(), lr=lr)
     engines = [CheckpointedRollout(model) for _ in range(0, steps, interval)]
     x0 = _com_x(model, torch.from_numpy(state.x.numpy()).double())
@@ -185,3 +188,49 @@ def optimise_open_loop(
     return ClosedLoopResult(
         distance, np.zeros((0, 0)), act, {"lr": lr, "steps": steps, "seed": seed}
     )
+
+
+def imitate(
+    model,
+    state,
+    observer,
+    sensors: np.ndarray,
+    actuation: np.ndarray,
+    interval: int,
+    epochs: int = 2000,
+    lr: float = 3e-3,
+    seed: int = 0,
+) -> tuple[LatentController, float]:
+    """A closed-loop controller that starts from a gait: run the open-loop ``actuation``
+    (steps, G), held piecewise constant over each control interval as the closed loop holds
+    it, record the observer's latent at every control step, and fit the controller
+    (latent -> mean actuation of that interval) by least squares. Returns the controller and
+    the fit's RMS error. The fitted controller still reads nothing but the sensors: it has
+    learnt which actuation goes with which observed body state along the gait."""
+    torch.manual_seed(seed)
+    steps = len(actuation)
+    x = torch.from_numpy(state.x.numpy()).double()
+    v = torch.from_numpy(state.v.numpy()).double()
+    C = torch.from_numpy(state.C.numpy()).double()
+    F = torch.from_numpy(state.F.numpy()).double()
+    idx = torch.from_numpy(np.asarray(sensors, np.int64))
+    obs_dtype = next(observer.parameters()).dtype
+    act = torch.from_numpy(np.asarray(actuation, np.float64))
+    zs, targets = [], []
+    with torch.no_grad():
+        for start in range(0, steps, interval):
+            chunk = act[start : start + interval]
+            readings = sensor_readings_torch(F[idx], C[idx]).to(obs_dtype)[None]
+            zs.append(observer(readings)[0].float())
+            held = chunk.mean(dim=0)  # what the closed loop will hold over the interval
+            targets.append(held.float())
+            x, v, C, F = (t[-1] for t in simulate(model, x, v, held.expand_as(chunk), C0=C, F0=F))
+    z, a = torch.stack(zs), torch.stack(targets).clamp(-0.999, 0.999)
+    controller = LatentController(z.shape[1], a.shape[1])
+    opt = torch.optim.Adam(controller.parameters(), lr=lr)
+    for _ in range(epochs):
+        opt.zero_grad()
+        loss = torch.mean((controller(z) - a) ** 2)
+        loss.backward()
+        opt.step()
+    return controller, float(loss.detach().sqrt())

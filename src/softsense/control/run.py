@@ -4,8 +4,9 @@
 2. a proprioception run with the learned placement of ``TAU`` sensors (`train_run`; reused if
    finished) -- its frozen encoder is the observer;
 3. three controllers optimised for the distance walked in ``seconds`` with the same number of
-   gradient iterations: closed loop (latent -> MLP), blind (constant input -> MLP) and the
-   open-loop sinusoid controller;
+   gradient iterations: the open-loop sinusoid controller; the closed loop (latent -> MLP),
+   started from an imitation of that open-loop gait (`imitate`); and the blind one (constant
+   input -> MLP) from scratch;
 4. ``OUT/control.json`` (distances per iteration, settings), ``OUT/closed_loop.gif`` (the
    closed-loop walk, sensors marked), ``OUT/latent.png`` (the latent trajectory, first two
    principal components: a cyclic gait draws a loop) and ``OUT/distance.png``.
@@ -27,7 +28,7 @@ from ..experiments.layout import is_done
 from ..experiments.train import train_run
 from ..placement import Placement
 from ..robots import make_robot
-from .closed_loop import optimise_closed_loop, optimise_open_loop
+from .closed_loop import imitate, optimise_closed_loop, optimise_open_loop
 
 
 def run_control(
@@ -68,15 +69,6 @@ def run_control(
     steps = int(round(seconds / model.dt))
     interval = max(1, int(round(interval_s / model.dt)))
     results = {}
-    for name, blind in (("closed_loop", False), ("blind", True)):
-        bar = tqdm(total=iterations, desc=f"{name} controller", unit="it", disable=not progress)
-        t0 = time.perf_counter()
-        res = optimise_closed_loop(
-            model, state, observer, particles, steps, interval, iterations, lr, blind, seed,
-            progress=lambda d, bar=bar: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
-        )  # fmt: skip
-        bar.close()
-        results[name] = (res, time.perf_counter() - t0)
     bar = tqdm(total=iterations, desc="open-loop controller", unit="it", disable=not progress)
     t0 = time.perf_counter()
     res = optimise_open_loop(
@@ -85,6 +77,21 @@ def run_control(
     )  # fmt: skip
     bar.close()
     results["open_loop"] = (res, time.perf_counter() - t0)
+    # The closed loop starts from the open-loop gait, imitated from the observer's latents
+    # (see `imitate`), then learns through the simulator; the blind one from scratch.
+    t0 = time.perf_counter()
+    start, fit_rms = imitate(model, state, observer, particles, res.actuation, interval, seed=seed)
+    imitation_s = time.perf_counter() - t0
+    for name, blind in (("closed_loop", False), ("blind", True)):
+        bar = tqdm(total=iterations, desc=f"{name} controller", unit="it", disable=not progress)
+        t0 = time.perf_counter()
+        res = optimise_closed_loop(
+            model, state, observer, particles, steps, interval, iterations, lr, blind, seed,
+            progress=lambda d, bar=bar: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
+            controller=None if blind else start,
+        )  # fmt: skip
+        bar.close()
+        results[name] = (res, time.perf_counter() - t0 + (0 if blind else imitation_s))
     summary = {
         "robot": robot_name,
         "sensors": sensors,
@@ -94,6 +101,8 @@ def run_control(
         "iterations": iterations,
         "observer_run": str(run_dir),
         "observer_config": asdict(cfg),
+        "closed_loop_start": "imitation of the optimised open-loop gait from the latents",
+        "imitation_rms_actuation": fit_rms,
         "controllers": {
             name: {
                 "final_distance_m": r.distance[-1],

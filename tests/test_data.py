@@ -159,15 +159,36 @@ def test_cli_inspect_and_stiffness_generation(tmp_path, capsys):
     assert main(["data", "generate", "motion", "--out", str(tmp_path / "m")]) == 2
 
 
-def test_generation_on_a_real_local_ray_instance(reference, tmp_path):
-    """Ray tasks give the same store as the local pool (item seeds, not worker order)."""
+def test_generation_and_experiment_runs_on_a_real_local_ray_instance(reference, tmp_path):
+    """Ray tasks give the same store as the local pool (item seeds, not worker order), and
+    experiment runs on Ray give the metrics of local runs (one Ray instance for both, to keep
+    the suite short)."""
     import ray
+
+    from softsense.experiments import GridConfig, run_grid
+    from softsense.experiments.layout import finished_runs, read_json
+
+    def grid(out, ray_address=None):
+        g = GridConfig(
+            robots=[], budgets=[3], methods=["random", "qr"], seeds=1, profile="smoke",
+            out=str(out), data_dir=str(tmp_path / "data"), tasks=["grasp-shape"],
+            run={"epochs": 2},
+        )  # fmt: skip
+        run_grid(g, workers=1, ray=ray_address, progress=False)
+        return {p.relative_to(out): read_json(p / "metrics.json") for p in finished_runs(out)}
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         path = tmp_path / "ray"
         generate("grasp-shape", str(path), profile="smoke", ray="auto", progress=False)
         assert ray.is_initialized()
+        on_ray = grid(tmp_path / "exp-ray", "auto")
     finally:
         ray.shutdown()
     assert_stores_identical(reference, path)
+    local = grid(tmp_path / "exp-local")
+    assert len(on_ray) == 2 and on_ray.keys() == local.keys()
+    for key, metrics in local.items():
+        for name, value in metrics.items():
+            if name != "wall_s":
+                assert on_ray[key][name] == value, (key, name)

@@ -69,10 +69,7 @@ def closed_loop_rollout(
     (K, latent) tensor, actuation (steps, G) tensor). ``sensors``: particle indices of the
     placed sensors in the observer's order. ``engines``: one reusable `CheckpointedRollout`
     per interval (each interval's backward is pending until the loss is differentiated)."""
-    x = torch.from_numpy(state.x.numpy()).double()
-    v = torch.from_numpy(state.v.numpy()).double()
-    C = torch.from_numpy(state.C.numpy()).double()
-    F = torch.from_numpy(state.F.numpy()).double()
+    x, v, C, F = _state_tensors(state)
     idx = torch.from_numpy(np.asarray(sensors, np.int64))
     obs_dtype = next(observer.parameters()).dtype
     ctrl_dtype = next(controller.parameters()).dtype
@@ -88,6 +85,11 @@ def closed_loop_rollout(
         engine = engines[k] if engines is not None else None
         x, v, C, F = (t[-1] for t in simulate(model, x, v, act, C0=C, F0=F, engine=engine))
     return x, torch.stack(latents), torch.cat(acts)
+
+
+def _state_tensors(state) -> tuple[torch.Tensor, ...]:
+    """A Warp `State` as float64 tensors x, v (P, d) and C, F (P, d, d)."""
+    return tuple(torch.from_numpy(getattr(state, f).numpy()).double() for f in "xvCF")
 
 
 def _com_x(model, x: torch.Tensor) -> torch.Tensor:
@@ -209,10 +211,7 @@ def imitate(
     learnt which actuation goes with which observed body state along the gait."""
     torch.manual_seed(seed)
     steps = len(actuation)
-    x = torch.from_numpy(state.x.numpy()).double()
-    v = torch.from_numpy(state.v.numpy()).double()
-    C = torch.from_numpy(state.C.numpy()).double()
-    F = torch.from_numpy(state.F.numpy()).double()
+    x, v, C, F = _state_tensors(state)
     idx = torch.from_numpy(np.asarray(sensors, np.int64))
     obs_dtype = next(observer.parameters()).dtype
     act = torch.from_numpy(np.asarray(actuation, np.float64))

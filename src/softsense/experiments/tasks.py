@@ -67,6 +67,14 @@ def _with_rest(readings: torch.Tensor, rest_scaled: np.ndarray) -> torch.Tensor:
     return torch.cat([readings, r.expand(*readings.shape[:-1], r.shape[-1])], dim=-1)
 
 
+def _load_splits(dataset_cls, cfg: RunConfig) -> dict:
+    """train/val/test datasets of ``cfg.data``, split by trajectory with ``cfg.split_seed``."""
+    train = dataset_cls(cfg.data, "train", seed=cfg.split_seed)
+    return {"train": train} | {
+        name: dataset_cls(cfg.data, name, splits=train.splits) for name in ("val", "test")
+    }
+
+
 def _batched(fn, x: torch.Tensor, batch: int) -> torch.Tensor:
     return torch.cat([fn(x[i : i + batch]) for i in range(0, len(x), batch)])
 
@@ -75,10 +83,8 @@ class ProprioceptionTask:
     name = "proprioception"
 
     def load(self, cfg: RunConfig) -> TaskData:
-        train = FrameDataset(cfg.data, "train", seed=cfg.split_seed)
-        splits = {"train": train}
-        for name in ("val", "test"):
-            splits[name] = FrameDataset(cfg.data, name, splits=train.splits)
+        splits = _load_splits(FrameDataset, cfg)
+        train = splits["train"]
         rest = train.rest_positions.astype(np.float32)
         scaled = _scaled_rest(rest)
         d = rest.shape[1]
@@ -181,10 +187,8 @@ class TactileTask:
         self.classify = name == "grasp-shape"
 
     def load(self, cfg: RunConfig) -> TaskData:
-        train = SequenceDataset(cfg.data, "train", seed=cfg.split_seed)
-        splits = {"train": train}
-        for name in ("val", "test"):
-            splits[name] = SequenceDataset(cfg.data, name, splits=train.splits)
+        splits = _load_splits(SequenceDataset, cfg)
+        train = splits["train"]
         rest = train.rest_positions.astype(np.float32)
         scaled = _scaled_rest(rest)
         info: dict = {}

@@ -561,10 +561,11 @@ def _add_experiment(sub) -> None:
 
     p = sub.add_parser(
         "experiment",
-        help="run a proprioception grid (robots x budgets x methods x seeds)",
-        description="For every robot: generate (or reuse) its motion dataset, then train the "
-        "proprioception VAE on every placement method x budget x seed (and the full sensor "
-        "set once per seed as the floor), writing one folder per run under OUT/runs. "
+        help="run an experiment grid (tasks x robots x budgets x methods x seeds)",
+        description="For every problem (proprioception on each of --robots, or a tactile "
+        "task on gripper2d): generate (or reuse) its dataset, then train the task's network "
+        "on every placement method x budget x seed (and the full sensor set once per seed as "
+        "the reference), writing one folder per run under OUT/runs. "
         "Finished runs are skipped and unfinished ones resume, so rerunning the same command "
         "after an interruption continues the grid. Ends by writing OUT/report.md and "
         "printing the Table I-style table.",

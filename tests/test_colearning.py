@@ -16,6 +16,7 @@ from softsense.placement import (
     CoLearningConfig,
     Placement,
     co_learn,
+    greedy_round,
     round_to_budget,
 )
 
@@ -194,3 +195,57 @@ def test_round_to_budget_is_exact():
     assert mask.tolist() == [1, 1, 1, 0, 1, 0] and padded == 1
     mask, padded = round_to_budget(theta, 2)  # 3 round up; the 2 most probable are kept
     assert mask.tolist() == [1, 0, 0, 0, 1, 0] and padded == 0
+
+
+def test_greedy_round_keeps_the_rounded_and_adds_the_best_scoring():
+    theta = torch.tensor([0.9, 0.45, 0.4, 0.2, 0.7, 0.1, 0.05])
+    # A planted score: candidates 3 and 6 lower the error most, 6 a little more than 3.
+    gain = torch.tensor([0.0, 0.1, 0.1, 1.0, 0.0, 0.2, 1.5])
+    calls = []
+
+    def score(mask):
+        calls.append(mask.clone())
+        assert set(mask.unique().tolist()) <= {0.0, 1.0}
+        return float(10.0 - (gain * mask).sum())
+
+    mask, padded = greedy_round(theta, 4, score)
+    assert padded == 2
+    assert mask.tolist() == [1, 0, 0, 1, 1, 0, 1]  # 0 and 4 kept; 6 then 3 added
+    assert len(calls) == 5 + 4  # every unselected candidate scored at each step
+    # A pool of the 3 most probable unselected ones cannot reach candidate 6: first 3 is
+    # added from (1, 2, 3), then 5 from (1, 2, 5).
+    mask, _ = greedy_round(theta, 4, score, pool=3)
+    assert mask.tolist() == [1, 0, 0, 1, 1, 1, 0]
+    # Enough rounded on: nothing is scored, the tau most probable are kept.
+    calls.clear()
+    mask, padded = greedy_round(theta, 1, score)
+    assert mask.tolist() == [1, 0, 0, 0, 0, 0, 0] and padded == 0 and not calls
+
+
+def test_greedy_rounding_needs_a_score_and_ends_with_exactly_tau():
+    torch.manual_seed(0)
+    cfg = CoLearningConfig(
+        budget=4,
+        w_s=5.0,
+        lr=1e-2,
+        logit_lr=0.2,
+        max_sparsify_epochs=500,
+        finetune_epochs=0,
+        rounding="greedy",
+    )
+    with pytest.raises(ValueError, match="score"):
+        CoLearner(_Only(20, prefer=[]), _loss, cfg)
+    model = _Only(20, prefer=[])
+    planted = 13
+
+    def score(mask):  # the network "reads best" with candidate 13 on
+        return float(-mask[planted])
+
+    learner = CoLearner(model, _loss, cfg, score=score)
+    while not learner.done:
+        learner.epoch(range(2))
+    res = learner.result()
+    assert len(res.placement.indices) == 4 and res.padded > 0
+    assert planted in res.placement.indices
+    with pytest.raises(ValueError, match="rounding"):
+        CoLearningConfig(budget=2, rounding="best")

@@ -605,6 +605,14 @@ def _add_experiment(sub) -> None:
         "--estimator", default="straight_through", help="paper, straight_through, concrete"
     )
     p.add_argument(
+        "--rounding",
+        default="greedy",
+        choices=["greedy", "theta"],
+        help="how Algorithm 1 completes a rounding with fewer than tau sensors: greedy (each "
+        "added sensor is the one the phase-1 network reads best, scored on training data) "
+        "or theta (the most probable); default: %(default)s",
+    )
+    p.add_argument(
         "--noise",
         type=float,
         default=0.0,
@@ -643,6 +651,7 @@ def cmd_experiment(args) -> int:
             "w_s": args.w_s,
             "estimator": args.estimator,
             "noise": args.noise,
+            "rounding": args.rounding,
         },
     )
     run_grid(grid, workers=args.workers, ray=args.ray)

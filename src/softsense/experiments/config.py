@@ -66,6 +66,12 @@ class RunConfig:
             estimator every theta fell together and no selection emerged; the
             straight-through estimator with w_s growing 2 % per epoch separates the sensors
             and ends by the paper's stopping rule.
+        rounding, greedy_pool: how Algorithm 1 completes a rounding with fewer than tau
+            sensors (`softsense.placement.CoLearningConfig`); ``greedy`` scores candidates by
+            the phase-1 network's error on (up to 512 frames or 64 grasps of) the training
+            split. Greedy is the default: on arm2d and elephant2d at tau = 5 (3 seeds) it
+            lowered the learned test error from 0.151 to 0.119 and from 0.408 to 0.366
+            against ``theta`` (docs/results.md).
         init_theta: every candidate's selection probability at the start (sigmoid of the
             initial logits W).
         batch_size: frames (proprioception) or grasps (tactile) per minibatch.
@@ -101,6 +107,8 @@ class RunConfig:
     latent: int = 8
     split_seed: int = 0
     noise: float = 0.0
+    rounding: str = "greedy"
+    greedy_pool: int = 0
 
     def __post_init__(self) -> None:
         if self.task not in TASK_DEFAULTS:

@@ -75,11 +75,15 @@ def train_run(
         max_sparsify_epochs=cfg.max_sparsify_epochs,
         finetune_epochs=cfg.epochs,
         seed=cfg.seed,
+        rounding=cfg.rounding,
+        greedy_pool=cfg.greedy_pool,
     )
     mask = None
     if not learned:
         mask = torch.from_numpy(fixed_placement(cfg, data).mask(n))
-    learner = CoLearner(model, task.loss(cfg), colearn, fixed_mask=mask)
+    learner = CoLearner(
+        model, task.loss(cfg), colearn, fixed_mask=mask, score=_training_score(task, model, data)
+    )
     curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
     ckpt = folder / "checkpoint.pt"
     start = time.perf_counter()
@@ -133,6 +137,17 @@ def train_run(
         bar.close()
     wall = elapsed + time.perf_counter() - start
     return _finish(cfg, folder, task, model, learner, data, curves, wall)
+
+
+def _training_score(task, model, data: TaskData):
+    """``score(mask)`` for greedy rounding: the task error with ``mask`` on an evenly spaced
+    subset of the training split (512 frames or 64 grasps) -- training data only, like every
+    other placement strategy, so the test split stays unseen."""
+    x, y = data.points["train"], data.targets["train"]
+    limit = 512 if x.dim() == 3 else 64
+    idx = torch.linspace(0, len(x) - 1, min(limit, len(x))).round().long()
+    x, y = x[idx], y[idx]
+    return lambda mask: task.error(model, x, y, mask)
 
 
 def _noisy(points: torch.Tensor, cfg: RunConfig, generator=None) -> torch.Tensor:

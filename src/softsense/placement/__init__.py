@@ -1,7 +1,8 @@
 """Sensor placement strategies; every one produces a `Placement`.
 
 `Placement` (JSON, the human baseline's format); the learned strategy, the paper's
-Algorithm 1 (`CoLearner` / `co_learn`: sparsify, round to exactly tau, fine-tune; shown on a
+Algorithm 1 (`CoLearner` / `co_learn`: sparsify, round to exactly tau (`round_to_budget`, or
+`greedy_round`), fine-tune; shown on a
 planted problem in the tests to recover the informative sensors and beat random). The baselines of issue 5 (`baselines`: random, full, QR via PySensors,
 variance, farthest point, manual JSON) share one interface: ``make_strategy(name).fit(
 PlacementData(...), budget, seed) -> Placement``.
@@ -19,7 +20,14 @@ from .baselines import (
     VariancePlacement,
     make_strategy,
 )
-from .learned import CoLearner, CoLearningConfig, CoLearningResult, co_learn, round_to_budget
+from .learned import (
+    CoLearner,
+    CoLearningConfig,
+    CoLearningResult,
+    co_learn,
+    greedy_round,
+    round_to_budget,
+)
 from .placement import Placement
 
 __all__ = [
@@ -37,6 +45,7 @@ __all__ = [
     "RandomPlacement",
     "VariancePlacement",
     "co_learn",
+    "greedy_round",
     "make_strategy",
     "round_to_budget",
 ]

@@ -12,9 +12,19 @@ Phases, one `CoLearner.epoch` call each epoch:
 - ``finetune`` (phase 2): theta is rounded and frozen, the task network trains on.
 
 Exactly tau sensors: if rounding leaves fewer than tau sensors on (possible, since phase 1
-stops as soon as ``sum(theta) < tau``), the unselected candidates with the highest theta are
-added until there are tau -- they are the ones the training was least sure to drop. If phase 1
-ran out of epochs with more than tau rounded on, the tau most probable are kept.
+stops as soon as ``sum(theta) < tau``), sensors are added until there are tau. Two rules
+(``CoLearningConfig.rounding``):
+
+- ``"theta"``: the unselected candidates with the highest theta -- the ones the training was
+  least sure to drop.
+- ``"greedy"``: the rounded-on sensors are kept and the rest are added one at a time, each the
+  candidate among the ``greedy_pool`` most probable that gives the phase-1 network the lowest
+  ``score(mask)`` (the task error on training data with that deterministic mask). Why: phase 1
+  often ends with only 2-3 theta above 0.5 and the rest of the mass spread over ~10-30
+  candidates with similar theta, so the order among those is close to noise; the network that
+  was trained on masks drawn from them can tell which completion of the placement it reads best.
+
+If phase 1 ran out of epochs with more than tau rounded on, the tau most probable are kept.
 
 A `CoLearner` has a ``state_dict`` (model, optimiser, phase, logs and torch's RNG), so an
 interrupted training resumes at the next epoch and ends with the numbers of an uninterrupted one.
@@ -32,6 +42,7 @@ from torch import nn
 from .placement import Placement
 
 PHASES = ("warmup", "sparsify", "finetune", "done")
+ROUNDINGS = ("theta", "greedy")
 
 
 @dataclass
@@ -50,6 +61,10 @@ class CoLearningConfig:
         w_s_growth: w_s is multiplied by this after every phase-1 epoch (1: the paper's
             constant weight). Above 1, phase 1 starts gently -- the task gradient can tell the
             sensors apart before the sparsity term dominates -- and still ends in finite time.
+        rounding: how sensors are added when fewer than tau round on: ``"theta"`` or
+            ``"greedy"`` (see the module docstring; needs a ``score`` in `CoLearner`).
+        greedy_pool: the greedy rule chooses among this many most probable unselected
+            candidates (0: all of them).
     """
 
     budget: int
@@ -61,6 +76,16 @@ class CoLearningConfig:
     finetune_epochs: int = 50
     seed: int = 0
     w_s_growth: float = 1.0
+    rounding: str = "theta"
+    greedy_pool: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rounding not in ROUNDINGS:
+            raise ValueError(f"rounding must be one of {ROUNDINGS}, got {self.rounding!r}")
+        if self.greedy_pool < 0:
+            raise ValueError(
+                f"greedy_pool must be >= 0 (0: every candidate), got {self.greedy_pool}"
+            )
 
 
 @dataclass
@@ -95,6 +120,32 @@ def round_to_budget(theta: torch.Tensor, tau: int) -> tuple[torch.Tensor, int]:
     return mask, padded
 
 
+def greedy_round(
+    theta: torch.Tensor, tau: int, score: Callable[[torch.Tensor], float], pool: int = 0
+) -> tuple[torch.Tensor, int]:
+    """Algorithm 1's rounding completed greedily: keep ``round(theta)`` (the tau most probable
+    if more round on), then add the candidate that minimises ``score(mask)`` until tau are on.
+    ``pool`` > 0 limits the choice to the ``pool`` most probable unselected candidates.
+    Returns ((N,) 0/1 mask with tau ones, number of sensors added)."""
+    mask = torch.round(theta)
+    if mask.sum() >= tau:
+        return round_to_budget(theta, tau)
+    padded = int(tau - mask.sum().item())
+    for _ in range(padded):
+        order = torch.argsort(theta.masked_fill(mask > 0, -1.0), descending=True, stable=True)
+        free = order[: len(order) - int(mask.sum().item())]  # the unselected, by theta
+        candidates = free[:pool] if pool > 0 else free
+        best, best_score = -1, float("inf")
+        for c in candidates.tolist():
+            trial = mask.clone()
+            trial[c] = 1.0
+            value = float(score(trial))
+            if value < best_score:  # ties keep the more probable candidate (theta order)
+                best, best_score = c, value
+        mask[best] = 1.0
+    return mask, padded
+
+
 class CoLearner:
     """Algorithm 1 as a resumable state machine (see the module docstring).
 
@@ -105,6 +156,8 @@ class CoLearner:
         fixed_mask: train a *given* placement instead (N,) 0/1: the run starts in phase 2 and
             lasts ``config.finetune_epochs`` -- how every non-learned baseline trains the same
             network, so methods differ only in where the sensors are.
+        score: ``score(mask) -> float``, lower is better: the task error of the model with a
+            deterministic (N,) 0/1 mask, for ``config.rounding = "greedy"``.
     """
 
     def __init__(
@@ -113,8 +166,12 @@ class CoLearner:
         task_loss: Callable[[nn.Module, object], torch.Tensor],
         config: CoLearningConfig,
         fixed_mask: torch.Tensor | None = None,
+        score: Callable[[torch.Tensor], float] | None = None,
     ) -> None:
         self.model, self.task_loss, self.config = model, task_loss, config
+        if config.rounding == "greedy" and score is None and fixed_mask is None:
+            raise ValueError("rounding='greedy' needs a score(mask) function")
+        self.score = score
         select = model.select
         self.n = select.logits.numel()
         tau = config.budget
@@ -161,7 +218,14 @@ class CoLearner:
         return w_s * torch.abs(theta.sum() - self.config.budget) / self.n
 
     def _fix(self) -> None:
-        mask, self.padded = round_to_budget(self.model.select.theta.detach(), self.config.budget)
+        theta, cfg = self.model.select.theta.detach(), self.config
+        if cfg.rounding == "greedy":
+            rng = torch.get_rng_state()  # scoring is deterministic, but keep resume exact
+            mask, self.padded = greedy_round(theta, cfg.budget, self.score, cfg.greedy_pool)
+            torch.set_rng_state(rng)
+            self.model.train()
+        else:
+            mask, self.padded = round_to_budget(theta, cfg.budget)
         self.model.select.fix(mask)
 
     @property

@@ -9,6 +9,7 @@ import torch
 from softsense.data import generate
 from softsense.experiments import GridConfig, RunConfig, plan_runs
 from softsense.experiments.layout import read_json
+from softsense.experiments.tasks import make_task
 from softsense.experiments.train import train_run
 from softsense.models import TactileLSTM
 
@@ -58,6 +59,22 @@ def test_shape_classification_run(grasp_stores, tmp_path, method):
     pred = np.load(tmp_path / "run" / "predictions.npz")
     assert len(pred["truth"]) == test_size
     assert read_json(tmp_path / "run" / "model.json")["outputs"] == 4
+
+
+def test_frame_stride_keeps_every_kth_frame_ending_with_the_last(grasp_stores):
+    base = dict(robot="gripper2d", method="random", budget=5, seed=0, task="grasp-shape")
+    cfg = RunConfig(**base, data=grasp_stores["grasp-shape"])
+    full = make_task(cfg.task).load(cfg)
+    strided = make_task(cfg.task).load(RunConfig(**base, data=cfg.data, frame_stride=3))
+    for split in ("train", "test"):
+        a, b = full.points[split], strided.points[split]
+        frames = a.shape[1]
+        kept = list(range(frames - 1, -1, -3))[::-1]  # ..., T - 7, T - 4, T - 1
+        assert b.shape[1] == len(kept) < frames
+        torch.testing.assert_close(b, a[:, kept])
+    assert strided.readings_train.shape[0] == len(kept) * len(strided.points["train"])
+    with pytest.raises(ValueError, match="tactile"):
+        RunConfig(robot="arm2d", method="random", budget=5, seed=0, data="x", frame_stride=2)
 
 
 def test_stiffness_regression_run(grasp_stores, tmp_path):

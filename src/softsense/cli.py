@@ -618,6 +618,13 @@ def _add_experiment(sub) -> None:
         default=0.0,
         help="Gaussian read noise, fraction of each channel's std (paper Table IV: 0.01)",
     )
+    p.add_argument(
+        "--frame-stride",
+        type=int,
+        default=1,
+        help="tactile tasks: the LSTM reads every k-th frame of a grasp, the last included "
+        "(default %(default)s: all; a learned run's phase 1 costs k times less)",
+    )
     p.add_argument("--no-report", action="store_true", help="skip writing the report")
     p.set_defaults(func=cmd_experiment)
     r = sub.add_parser(
@@ -652,6 +659,7 @@ def cmd_experiment(args) -> int:
             "estimator": args.estimator,
             "noise": args.noise,
             "rounding": args.rounding,
+            "frame_stride": args.frame_stride,
         },
     )
     run_grid(grid, workers=args.workers, ray=args.ray)

@@ -64,27 +64,61 @@ def closed_loop_rollout(
     steps: int,
     interval: int,
     engines: list[CheckpointedRollout] | None = None,
+    average: bool = False,
 ):
     """Run the closed loop for ``steps`` steps; returns (final x (P, d) tensor, latents
     (K, latent) tensor, actuation (steps, G) tensor). ``sensors``: particle indices of the
     placed sensors in the observer's order. ``engines``: one reusable `CheckpointedRollout`
-    per interval (each interval's backward is pending until the loss is differentiated)."""
+    per interval (each interval's backward is pending until the loss is differentiated).
+    ``average``: the observer reads the sensors averaged over the steps of the interval that
+    just ended (see `SensorReader`) rather than their instantaneous values."""
     x, v, C, F = _state_tensors(state)
-    idx = torch.from_numpy(np.asarray(sensors, np.int64))
-    obs_dtype = next(observer.parameters()).dtype
+    reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     ctrl_dtype = next(controller.parameters()).dtype
+    readings = reader.instant(F, C)
     latents, acts = [], []
     for k, start in enumerate(range(0, steps, interval)):
         n = min(interval, steps - start)
-        readings = sensor_readings_torch(F[idx], C[idx]).to(obs_dtype)[None]  # (1, tau, 2 d)
         z = observer(readings)  # (1, latent)
         a = controller(z.to(ctrl_dtype))[0].double()  # (G,)
         latents.append(z[0])
         act = a.expand(n, -1)
         acts.append(act)
         engine = engines[k] if engines is not None else None
-        x, v, C, F = (t[-1] for t in simulate(model, x, v, act, C0=C, F0=F, engine=engine))
+        x, v, C, F, readings = reader.advance(model, x, v, C, F, act, engine)
     return x, torch.stack(latents), torch.cat(acts)
+
+
+class SensorReader:
+    """What the controller reads at each control step: the (1, tau, 2 d) strain and strain
+    rate of the placed sensors, from the interval that just ended.
+
+    ``average=False``: the instantaneous readings at the interval's last step (what the
+    datasets record per frame). ``average=True``: the mean over the interval's steps. Why:
+    the strain *rate* of a single particle (from its affine velocity C) changes from one
+    simulation step to the next by much more than the gait does, and one noisy sample per
+    control step makes the latent jump; a sensor that integrates over its sampling period is
+    also what real strain gauges with an anti-alias filter deliver. The first control step
+    reads the initial state."""
+
+    def __init__(self, sensors: np.ndarray, dtype: torch.dtype, average: bool) -> None:
+        self.idx = torch.from_numpy(np.asarray(sensors, np.int64))
+        self.dtype, self.average = dtype, average
+
+    def instant(self, F: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
+        return sensor_readings_torch(F[self.idx], C[self.idx]).to(self.dtype)[None]
+
+    def advance(self, model, x, v, C, F, act: torch.Tensor, engine=None):
+        """Simulate ``act`` (n, G) from (x, v, C, F); returns the new state and readings."""
+        n = len(act)
+        observe = list(range(1, n + 1)) if self.average else [n]
+        xs, vs, Cs, Fs = simulate(model, x, v, act, C0=C, F0=F, engine=engine, observe=observe)
+        if self.average:
+            readings = sensor_readings_torch(Fs[:, self.idx], Cs[:, self.idx]).mean(dim=0)
+            readings = readings.to(self.dtype)[None]
+        else:
+            readings = self.instant(Fs[-1], Cs[-1])
+        return xs[-1], vs[-1], Cs[-1], Fs[-1], readings
 
 
 def _state_tensors(state) -> tuple[torch.Tensor, ...]:
@@ -110,6 +144,7 @@ def optimise_closed_loop(
     seed: int = 0,
     progress=None,
     controller: LatentController | None = None,
+    average: bool = False,
 ) -> ClosedLoopResult:
     """Adam on the controller's weights to maximise the distance walked in ``steps`` steps,
     from a fresh seeded controller or from ``controller`` (e.g. one from `imitate`)."""
@@ -126,7 +161,7 @@ def optimise_closed_loop(
     best = (-np.inf, None)
     for _ in range(iterations):
         x, z, act = closed_loop_rollout(
-            model, state, observer, controller, sensors, steps, interval, engines
+            model, state, observer, controller, sensors, steps, interval, engines, average
         )
         walked = _com_x(model, x) - x0
         if float(walked.detach()) > best[0]:  # evaluated before this step changes the weights
@@ -145,14 +180,21 @@ def optimise_closed_loop(
     controller.load_state_dict(best[1])
     with torch.no_grad():
         x, z, act = closed_loop_rollout(
-            model, state, observer, controller, sensors, steps, interval, engines
+            model, state, observer, controller, sensors, steps, interval, engines, average
         )
     distance.append(float(_com_x(model, x) - x0))
     return ClosedLoopResult(
         distance,
         z.detach().numpy(),
         act.detach().numpy(),
-        {"lr": lr, "interval": interval, "steps": steps, "blind": blind, "seed": seed},
+        {
+            "lr": lr,
+            "interval": interval,
+            "steps": steps,
+            "blind": blind,
+            "seed": seed,
+            "average": average,
+        },
     )
 
 
@@ -202,28 +244,29 @@ def imitate(
     epochs: int = 2000,
     lr: float = 3e-3,
     seed: int = 0,
+    average: bool = False,
 ) -> tuple[LatentController, float]:
     """A closed-loop controller that starts from a gait: run the open-loop ``actuation``
     (steps, G), held piecewise constant over each control interval as the closed loop holds
-    it, record the observer's latent at every control step, and fit the controller
-    (latent -> mean actuation of that interval) by least squares. Returns the controller and
-    the fit's RMS error. The fitted controller still reads nothing but the sensors: it has
-    learnt which actuation goes with which observed body state along the gait."""
+    it, record the observer's latent at every control step (read as the closed loop reads it,
+    see `SensorReader`), and fit the controller (latent -> mean actuation of that interval)
+    by least squares. Returns the controller and the fit's RMS error. The fitted controller
+    still reads nothing but the sensors: it has learnt which actuation goes with which
+    observed body state along the gait."""
     torch.manual_seed(seed)
     steps = len(actuation)
     x, v, C, F = _state_tensors(state)
-    idx = torch.from_numpy(np.asarray(sensors, np.int64))
-    obs_dtype = next(observer.parameters()).dtype
+    reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     act = torch.from_numpy(np.asarray(actuation, np.float64))
     zs, targets = [], []
     with torch.no_grad():
+        readings = reader.instant(F, C)
         for start in range(0, steps, interval):
             chunk = act[start : start + interval]
-            readings = sensor_readings_torch(F[idx], C[idx]).to(obs_dtype)[None]
             zs.append(observer(readings)[0].float())
             held = chunk.mean(dim=0)  # what the closed loop will hold over the interval
             targets.append(held.float())
-            x, v, C, F = (t[-1] for t in simulate(model, x, v, held.expand_as(chunk), C0=C, F0=F))
+            x, v, C, F, readings = reader.advance(model, x, v, C, F, held.expand_as(chunk))
     z, a = torch.stack(zs), torch.stack(targets).clamp(-0.999, 0.999)
     controller = LatentController(z.shape[1], a.shape[1])
     opt = torch.optim.Adam(controller.parameters(), lr=lr)

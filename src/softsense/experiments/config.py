@@ -72,6 +72,10 @@ class RunConfig:
             split. Greedy is the default: on arm2d and elephant2d at tau = 5 (3 seeds) it
             lowered the learned test error from 0.151 to 0.119 and from 0.408 to 0.366
             against ``theta`` (docs/results.md).
+        frame_stride: tactile tasks only: the LSTM reads every ``frame_stride``-th recorded
+            frame of a grasp (1: all of them, the paper). A learned tactile run's phase 1
+            passes every frame of every grasp through the per-point MLP for all N candidates,
+            so its cost falls by this factor.
         init_theta: every candidate's selection probability at the start (sigmoid of the
             initial logits W).
         batch_size: frames (proprioception) or grasps (tactile) per minibatch.
@@ -109,6 +113,7 @@ class RunConfig:
     noise: float = 0.0
     rounding: str = "greedy"
     greedy_pool: int = 0
+    frame_stride: int = 1
 
     def __post_init__(self) -> None:
         if self.task not in TASK_DEFAULTS:
@@ -124,6 +129,13 @@ class RunConfig:
             raise ValueError(f"init_theta must lie in (0, 1), got {self.init_theta}")
         if self.budget < 1:
             raise ValueError(f"budget must be >= 1, got {self.budget}")
+        if self.frame_stride < 1:
+            raise ValueError(f"frame_stride must be >= 1, got {self.frame_stride}")
+        if self.frame_stride > 1 and self.task == "proprioception":
+            raise ValueError(
+                "frame_stride subsamples the frames of a grasp; it applies to the tactile "
+                "tasks (grasp-shape, grasp-stiffness), not to proprioception"
+            )
         if self.noise < 0:
             raise ValueError(
                 f"noise must be >= 0 (a fraction of the channel std), got {self.noise}"

@@ -63,6 +63,9 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
     runs = []
     order = sorted(grid.methods, key=lambda m: m != "learned")
     for task, robot, problem in _problems(grid):
+        settings = dict(grid.run)
+        if task == "proprioception":  # frame_stride subsamples grasps: tactile tasks only
+            settings.pop("frame_stride", None)
         candidates = _candidates(task, grid.profile)
         data = str(dataset_path(grid, problem))
         for method in order:
@@ -81,7 +84,7 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
                             data=data,
                             task=task,
                             manual=manual,
-                            **grid.run,
+                            **settings,
                         )
                     )
     return runs

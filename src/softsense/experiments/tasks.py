@@ -197,9 +197,11 @@ class TactileTask:
             mean, std = float(train.labels.mean()), float(train.labels.std().clamp_min(1e-6))
             targets = {k: (v - mean) / std for k, v in targets.items()}
             info = {"label_mean": mean, "label_std": std}
-        readings = train.readings.numpy()
+        stride = cfg.frame_stride  # every stride-th frame of each grasp, the last one included
+        frames = {k: ds.readings.flip(1)[:, ::stride].flip(1) for k, ds in splits.items()}
+        readings = frames["train"].numpy()
         return TaskData(
-            {k: _with_rest(ds.readings, scaled) for k, ds in splits.items()},
+            {k: _with_rest(r, scaled) for k, r in frames.items()},
             targets,
             readings.reshape(-1, *readings.shape[2:]),
             rest,

@@ -4,9 +4,9 @@ Every ``interval`` simulation steps the strain and strain-rate readings of the t
 sensors (`sensor_readings_torch` on the particles' F and C) go through the frozen encoder of a
 proprioception run (`DeployedObserver`, latent mean, 8-d) to a small MLP that sets the
 actuation of every actuator group (tanh, held for the interval). Nothing else reaches the
-controller: no clock, no positions. The controller's weights are optimised with Adam by
-differentiating the distance walked through the simulator (`torch_bridge.simulate`, one call
-per interval), the sensors and the frozen encoder.
+controller: no clock, no positions. The controller's weights are optimised with backtracking
+Adam (the open-loop baseline's search) by differentiating the distance walked through the
+simulator (`torch_bridge.simulate`, one call per interval), the sensors and the frozen encoder.
 
 Baselines, with the same number of gradient iterations: the *blind* controller -- the same MLP
 fed a constant input instead of the latent, so its actuation is constant in time -- and the
@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 from torch import nn
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from ..data.motion import BASIS, BacktrackingAdam, Task, actuation_from, adam_moments
 from ..data.motion import loss_and_gradient as open_loop_loss_and_gradient
@@ -146,38 +147,44 @@ def optimise_closed_loop(
     controller: LatentController | None = None,
     average: bool = False,
 ) -> ClosedLoopResult:
-    """Adam on the controller's weights to maximise the distance walked in ``steps`` steps,
-    from a fresh seeded controller or from ``controller`` (e.g. one from `imitate`)."""
+    """Maximise the distance walked in ``steps`` steps over the controller's weights, from a
+    fresh seeded controller or from ``controller`` (e.g. one from `imitate`).
+
+    The search is the open-loop baseline's: `BacktrackingAdam` on the flattened weights (a
+    step that walks less is taken back and retried at half the step size), so both
+    controllers get the same optimiser and iteration budget. Why: through 50 closed-loop
+    control steps of contact-rich walking the distance is rough in the weights, and plain
+    Adam wandered off good controllers (per-iteration distances fell from 16.6 to -4.7 cm).
+    """
     torch.manual_seed(seed)
     for p in observer.parameters():  # the observer is frozen: only the controller learns
         p.requires_grad_(False)
     latent = observer(torch.zeros(1, len(sensors), 2 * model.dim)).shape[-1]
     if controller is None:
         controller = LatentController(latent, model.num_groups, blind=blind)
-    opt = torch.optim.Adam(controller.parameters(), lr=lr)
+    params = list(controller.parameters())
+    dtype = params[0].dtype
+    search = BacktrackingAdam(parameters_to_vector(params).detach().double().numpy(), lr)
     engines = [CheckpointedRollout(model) for _ in range(0, steps, interval)]
     x0 = _com_x(model, torch.from_numpy(state.x.numpy()).double())
     distance = []
-    best = (-np.inf, None)
     for _ in range(iterations):
+        w = search.weights
+        vector_to_parameters(torch.from_numpy(w).to(dtype), params)
+        for p in params:
+            p.grad = None
         x, z, act = closed_loop_rollout(
             model, state, observer, controller, sensors, steps, interval, engines, average
         )
         walked = _com_x(model, x) - x0
-        if float(walked.detach()) > best[0]:  # evaluated before this step changes the weights
-            best = (
-                float(walked.detach()),
-                {k: v.clone() for k, v in controller.state_dict().items()},
-            )
-        opt.zero_grad()
         (-walked).backward()
-        opt.step()
+        grad = torch.cat([p.grad.flatten() for p in params]).double().numpy()
+        search.update(-float(walked.detach()), w, adam_moments(search.moments, grad))
         distance.append(float(walked.detach()))
         if progress is not None:
             progress(distance[-1])
-    # Like the open-loop baseline, the controller kept is the best one evaluated (the walk is
-    # chaotic in the weights, so the last Adam step is often not the best).
-    controller.load_state_dict(best[1])
+    # The controller kept is the best one evaluated, as for the open-loop baseline.
+    vector_to_parameters(torch.from_numpy(search.best[1]).to(dtype), params)
     with torch.no_grad():
         x, z, act = closed_loop_rollout(
             model, state, observer, controller, sensors, steps, interval, engines, average
@@ -194,6 +201,7 @@ def optimise_closed_loop(
             "blind": blind,
             "seed": seed,
             "average": average,
+            "search": "backtracking Adam",
         },
     )
 

@@ -286,3 +286,30 @@ def test_manual_rejects_wrong_budget_out_of_range_and_other_robot(tmp_path):
     )
     with pytest.raises(ValueError, match=r"mine\.json: the rest positions in the file"):
         ManualPlacement(path).fit(data, 1)
+
+
+def test_shipped_human_placements_of_the_gripper_are_valid():
+    """examples/placements: the hand-written placements for the tactile tasks' manual baseline
+    must match the grasp datasets' candidates (same robot, same rest positions)."""
+    from pathlib import Path
+
+    from softsense.data.grasp import GRIPPER_PARAMS, PROFILES
+    from softsense.robots import make_robot
+    from softsense.sensing import choose_candidates
+
+    robot = make_robot("gripper2d", **GRIPPER_PARAMS)  # the grasp datasets' gripper
+    n = PROFILES["quick"].candidates
+    cand = choose_candidates(robot.num_particles, n, seed=0, exclude=robot.clamped_indices)
+    data = PlacementData(
+        readings=np.zeros((1, n, 4), np.float32), rest_positions=robot.x[cand], robot="gripper2d"
+    )
+    folder = Path(__file__).resolve().parents[1] / "examples" / "placements"
+    files = sorted(folder.glob("grasp-*-tau*.json"))
+    assert len(files) == 4
+    for path in files:
+        tau = int(path.stem.rsplit("tau", 1)[1])
+        placement = ManualPlacement(path).fit(data, tau)
+        assert len(placement.indices) == tau
+        x = robot.x[cand][placement.indices]
+        # Every sensor sits on an object-facing finger face (left finger x > 0.04, right < 0.2).
+        assert np.all((x[:, 0] > 0.04) & (x[:, 0] < 0.06) | (x[:, 0] > 0.18) & (x[:, 0] < 0.2))

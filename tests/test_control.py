@@ -63,6 +63,47 @@ def test_closed_loop_gradient_matches_finite_differences():
     assert analytic == pytest.approx(numeric, rel=1e-3)
 
 
+def test_truncated_gradient_is_the_sum_of_the_windows_displacement_gradients():
+    """truncate = k: the rollout is unchanged and the gradient of the distance is the sum over
+    windows of each window's displacement, differentiated from its detached start state."""
+    from softsense.control.closed_loop import SensorReader, _state_tensors
+
+    model, state = _scene()
+    sensors = np.array([3, 40, 90, 150])
+    obs = _observer(len(sensors))
+    torch.manual_seed(1)
+    ctrl = LatentController(8, model.num_groups).double()
+    mass = torch.from_numpy(model.mass.numpy())
+
+    def com(x):
+        return (mass * x[:, 0]).sum() / mass.sum()
+
+    def grad_of(truncate):
+        ctrl.zero_grad()
+        x, _, _ = closed_loop_rollout(model, state, obs, ctrl, sensors, 60, 20, truncate=truncate)
+        com(x).backward()
+        return float(com(x)), ctrl.net[0].weight.grad.clone()
+
+    full_value, full = grad_of(None)
+    same_value, same = grad_of(3)  # a window as long as the walk: the full gradient
+    cut_value, cut = grad_of(1)
+    assert same_value == full_value == cut_value  # truncation never changes the walk
+    torch.testing.assert_close(same, full)
+    assert not torch.allclose(cut, full)
+    # The same sum written out window by window.
+    ctrl.zero_grad()
+    x, v, C, F = _state_tensors(state)
+    reader = SensorReader(sensors, torch.float64, average=False)
+    readings, total = reader.instant(F, C), 0.0
+    for _ in range(3):
+        a = ctrl(obs(readings))[0].expand(20, -1)
+        x1, v, C, F, readings = reader.advance(model, x, v, C, F, a)
+        total = total + com(x1) - com(x)
+        x, v, C, F, readings = (t.detach() for t in (x1, v, C, F, readings))
+    total.backward()
+    torch.testing.assert_close(cut, ctrl.net[0].weight.grad)
+
+
 def test_only_the_placed_sensors_reach_the_controller_and_blind_is_constant():
     model, state = _scene()
     sensors = np.array([10, 20, 30])

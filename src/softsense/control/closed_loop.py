@@ -66,20 +66,30 @@ def closed_loop_rollout(
     interval: int,
     engines: list[CheckpointedRollout] | None = None,
     average: bool = False,
+    truncate: int | None = None,
 ):
     """Run the closed loop for ``steps`` steps; returns (final x (P, d) tensor, latents
     (K, latent) tensor, actuation (steps, G) tensor). ``sensors``: particle indices of the
     placed sensors in the observer's order. ``engines``: one reusable `CheckpointedRollout`
     per interval (each interval's backward is pending until the loss is differentiated).
     ``average``: the observer reads the sensors averaged over the steps of the interval that
-    just ended (see `SensorReader`) rather than their instantaneous values."""
+    just ended (see `SensorReader`) rather than their instantaneous values. ``truncate``:
+    cut the gradient's path through the body state every ``truncate`` control intervals
+    (truncated backpropagation through time, see `optimise_closed_loop`); the rollout itself
+    is unchanged."""
     x, v, C, F = _state_tensors(state)
     reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     ctrl_dtype = next(controller.parameters()).dtype
     readings = reader.instant(F, C)
     latents, acts = [], []
+    carry = torch.zeros_like(x)
     for k, start in enumerate(range(0, steps, interval)):
         n = min(interval, steps - start)
+        if truncate and k > 0 and k % truncate == 0:
+            # x - x.detach() is zero but carries this window's gradient of the positions, so
+            # the returned x keeps its value and the gradient is the sum over the windows.
+            carry = carry + (x - x.detach())
+            x, v, C, F, readings = (t.detach() for t in (x, v, C, F, readings))
         z = observer(readings)  # (1, latent)
         a = controller(z.to(ctrl_dtype))[0].double()  # (G,)
         latents.append(z[0])
@@ -87,7 +97,7 @@ def closed_loop_rollout(
         acts.append(act)
         engine = engines[k] if engines is not None else None
         x, v, C, F, readings = reader.advance(model, x, v, C, F, act, engine)
-    return x, torch.stack(latents), torch.cat(acts)
+    return x + carry, torch.stack(latents), torch.cat(acts)
 
 
 class SensorReader:
@@ -146,6 +156,7 @@ def optimise_closed_loop(
     progress=None,
     controller: LatentController | None = None,
     average: bool = False,
+    truncate: int | None = None,
 ) -> ClosedLoopResult:
     """Maximise the distance walked in ``steps`` steps over the controller's weights, from a
     fresh seeded controller or from ``controller`` (e.g. one from `imitate`).
@@ -155,6 +166,13 @@ def optimise_closed_loop(
     controllers get the same optimiser and iteration budget. Why: through 50 closed-loop
     control steps of contact-rich walking the distance is rough in the weights, and plain
     Adam wandered off good controllers (per-iteration distances fell from 16.6 to -4.7 cm).
+
+    ``truncate``: backpropagate through at most ``truncate`` control intervals of body state
+    (the distance walked is the sum of the displacements of the windows; each window's is
+    differentiated from its detached start state). Why: the 0.5 s closed loop is chaotic in
+    the controller's weights -- perturbing them by 1e-8 changed the distance walked by 0.7 cm
+    (biped2d, docs/results.md) -- so the full-horizon gradient describes the walk only
+    within a tiny neighbourhood; the truncated one is biased but well conditioned.
     """
     torch.manual_seed(seed)
     for p in observer.parameters():  # the observer is frozen: only the controller learns
@@ -174,8 +192,9 @@ def optimise_closed_loop(
         for p in params:
             p.grad = None
         x, z, act = closed_loop_rollout(
-            model, state, observer, controller, sensors, steps, interval, engines, average
-        )
+            model, state, observer, controller, sensors, steps, interval, engines, average,
+            truncate,
+        )  # fmt: skip
         walked = _com_x(model, x) - x0
         (-walked).backward()
         grad = torch.cat([p.grad.flatten() for p in params]).double().numpy()
@@ -201,6 +220,7 @@ def optimise_closed_loop(
             "blind": blind,
             "seed": seed,
             "average": average,
+            "truncate": truncate,
             "search": "backtracking Adam",
         },
     )

@@ -125,6 +125,10 @@ class ProprioceptionTask:
             recon = _batched(lambda x: model(x, mask)[0], points, 256)
         return float(((recon - targets) ** 2).mean())
 
+    def score(self, model, points, targets, mask=None) -> float:
+        """What greedy rounding minimises: the error itself (a smooth MSE)."""
+        return self.error(model, points, targets, mask)
+
     def finish(self, model, data: TaskData, folder: Path) -> dict:
         """Task metrics of the final network, and its task files."""
         model.eval()
@@ -239,6 +243,14 @@ class TactileTask:
         out = self._predict(model, points, mask)
         if self.classify:
             return float((out.argmax(dim=-1) != targets).float().mean())
+        return float(((out - targets) ** 2).mean())
+
+    def score(self, model, points, targets, mask=None) -> float:
+        """What greedy rounding minimises: the task loss (cross-entropy or MSE) in eval mode --
+        an error *rate* on a few dozen grasps ties between most candidates."""
+        out = self._predict(model, points, mask)
+        if self.classify:
+            return float(F.cross_entropy(out, targets))
         return float(((out - targets) ** 2).mean())
 
     def finish(self, model, data: TaskData, folder: Path) -> dict:

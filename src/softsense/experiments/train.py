@@ -140,14 +140,15 @@ def train_run(
 
 
 def _training_score(task, model, data: TaskData):
-    """``score(mask)`` for greedy rounding: the task error with ``mask`` on an evenly spaced
-    subset of the training split (512 frames or 64 grasps) -- training data only, like every
-    other placement strategy, so the test split stays unseen."""
+    """``score(mask)`` for greedy rounding: the task's score (`tasks`: the error, or the loss
+    for tactile tasks) with ``mask`` on an evenly spaced subset of the training split (512
+    frames or 64 grasps) -- training data only, like every other placement strategy, so the
+    test split stays unseen."""
     x, y = data.points["train"], data.targets["train"]
     limit = 512 if x.dim() == 3 else 64
     idx = torch.linspace(0, len(x) - 1, min(limit, len(x))).round().long()
     x, y = x[idx], y[idx]
-    return lambda mask: task.error(model, x, y, mask)
+    return lambda mask: task.score(model, x, y, mask)
 
 
 def _noisy(points: torch.Tensor, cfg: RunConfig, generator=None) -> torch.Tensor:

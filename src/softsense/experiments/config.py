@@ -68,8 +68,8 @@ class RunConfig:
             and ends by the paper's stopping rule.
         rounding, greedy_pool: how Algorithm 1 completes a rounding with fewer than tau
             sensors (`softsense.placement.CoLearningConfig`); ``greedy`` scores candidates by
-            the phase-1 network's error (tactile: loss) on (up to 512 frames or 64 grasps of) the training
-            split. Greedy is the default: on arm2d and elephant2d at tau = 5 (3 seeds) it
+            the phase-1 network's error (tactile: loss) on up to 512 frames or 64 grasps of
+            the training split. Greedy is the default: on arm2d and elephant2d at tau = 5 (3 seeds) it
             lowered the learned test error from 0.151 to 0.119 and from 0.408 to 0.366
             against ``theta`` (docs/results.md).
         frame_stride: tactile tasks only: the LSTM reads every ``frame_stride``-th recorded

@@ -738,6 +738,13 @@ def _add_control(sub) -> None:
     p.add_argument("--iterations", type=int, default=30, help="gradient iterations per controller")
     p.add_argument("--interval", type=float, default=0.01, help="control interval in s")
     p.add_argument("--lr", type=float, default=0.01, help="Adam learning rate of the MLP")
+    p.add_argument(
+        "--truncate",
+        type=int,
+        default=5,
+        help="backpropagate through at most this many control intervals (0: the whole walk; "
+        "the walk is chaotic in the weights, see docs/results.md); default %(default)s",
+    )
     p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
     p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
     p.add_argument("--workers", type=int, default=None, help="data generation processes")
@@ -749,6 +756,8 @@ def cmd_control(args) -> int:
 
     if args.sensors < 1 or args.iterations < 1 or args.seconds <= 0 or args.interval <= 0:
         raise ValueError("--sensors and --iterations must be >= 1, --seconds and --interval > 0")
+    if args.truncate < 0:
+        raise ValueError(f"--truncate must be >= 0 (0: no truncation), got {args.truncate}")
     summary = run_control(
         args.robot,
         args.sensors,
@@ -760,6 +769,7 @@ def cmd_control(args) -> int:
         data=args.data,
         workers=args.workers,
         profile=args.profile,
+        truncate=args.truncate or None,
     )
     print(f"{'controller':<14}{'distance (cm)':>14}")
     for name, c in summary["controllers"].items():

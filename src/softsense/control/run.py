@@ -4,7 +4,8 @@
 2. a proprioception run with the learned placement of ``TAU`` sensors (`train_run`; reused if
    finished) -- its frozen encoder is the observer;
 3. three controllers optimised for the distance walked in ``seconds`` with the same number of
-   gradient iterations: the open-loop sinusoid controller; the closed loop (latent -> MLP),
+   gradient iterations (the closed-loop ones backpropagate through at most ``truncate``
+   control intervals, see `optimise_closed_loop`): the open-loop sinusoid controller; the closed loop (latent -> MLP),
    started from an imitation of that open-loop gait (`imitate`); and the blind one (constant
    input -> MLP) from scratch;
 4. ``OUT/control.json`` (distances per iteration, settings), ``OUT/closed_loop.gif`` (the
@@ -44,6 +45,7 @@ def run_control(
     seed: int = 0,
     progress: bool = True,
     profile: str = "quick",
+    truncate: int | None = 5,
 ) -> dict:
     """Run the experiment into ``out``; returns the summary written to ``control.json``."""
     from tqdm import tqdm
@@ -88,7 +90,7 @@ def run_control(
         res = optimise_closed_loop(
             model, state, observer, particles, steps, interval, iterations, lr, blind, seed,
             progress=lambda d, bar=bar: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
-            controller=None if blind else start,
+            controller=None if blind else start, truncate=truncate,
         )  # fmt: skip
         bar.close()
         results[name] = (res, time.perf_counter() - t0 + (0 if blind else imitation_s))
@@ -102,6 +104,7 @@ def run_control(
         "observer_run": str(run_dir),
         "observer_config": asdict(cfg),
         "closed_loop_start": "imitation of the optimised open-loop gait from the latents",
+        "truncate_intervals": truncate,
         "imitation_rms_actuation": fit_rms,
         "controllers": {
             name: {

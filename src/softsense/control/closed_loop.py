@@ -186,6 +186,7 @@ def optimise_closed_loop(
     engines = [CheckpointedRollout(model) for _ in range(0, steps, interval)]
     x0 = _com_x(model, torch.from_numpy(state.x.numpy()).double())
     distance = []
+    kept = None  # (latents, actuation) of the best rollout so far
     for _ in range(iterations):
         w = search.weights
         vector_to_parameters(torch.from_numpy(w).to(dtype), params)
@@ -199,20 +200,17 @@ def optimise_closed_loop(
         (-walked).backward()
         grad = torch.cat([p.grad.flatten() for p in params]).double().numpy()
         search.update(-float(walked.detach()), w, adam_moments(search.moments, grad))
+        if search.best[1] is w:  # this rollout is the best so far (the rollout is deterministic)
+            kept = (z.detach().numpy(), act.detach().numpy())
         distance.append(float(walked.detach()))
         if progress is not None:
             progress(distance[-1])
     # The controller kept is the best one evaluated, as for the open-loop baseline.
     vector_to_parameters(torch.from_numpy(search.best[1]).to(dtype), params)
-    with torch.no_grad():
-        x, z, act = closed_loop_rollout(
-            model, state, observer, controller, sensors, steps, interval, engines, average
-        )
-    distance.append(float(_com_x(model, x) - x0))
+    distance.append(-search.best[0])
     return ClosedLoopResult(
         distance,
-        z.detach().numpy(),
-        act.detach().numpy(),
+        *kept,
         {
             "lr": lr,
             "interval": interval,

@@ -69,9 +69,9 @@ class RunConfig:
         rounding, greedy_pool: how Algorithm 1 completes a rounding with fewer than tau
             sensors (`softsense.placement.CoLearningConfig`); ``greedy`` scores candidates by
             the phase-1 network's error (tactile: loss) on up to 512 frames or 64 grasps of
-            the training split. Greedy is the default: on arm2d and elephant2d at tau = 5 (3 seeds) it
-            lowered the learned test error from 0.151 to 0.119 and from 0.408 to 0.366
-            against ``theta`` (docs/results.md).
+            the training split. Greedy is the default: on arm2d and elephant2d at tau = 5
+            (3 seeds) it lowered the learned test error from 0.151 to 0.119 and from 0.408 to
+            0.366 against ``theta`` (docs/results.md).
         frame_stride: tactile tasks only: the LSTM reads every ``frame_stride``-th recorded
             frame of a grasp (1: all of them, the paper). A learned tactile run's phase 1
             passes every frame of every grasp through the per-point MLP for all N candidates,

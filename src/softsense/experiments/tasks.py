@@ -75,6 +75,15 @@ def _load_splits(dataset_cls, cfg: RunConfig) -> dict:
     }
 
 
+def _every_kth_frame(sequences: torch.Tensor, stride: int) -> torch.Tensor:
+    """(S, T, ...) -> (S, ceil(T / stride), ...): every ``stride``-th frame, counted back from
+    the last one (the grasp's final state is always kept); no copy for stride 1."""
+    if stride == 1:
+        return sequences
+    frames = sequences.shape[1]
+    return sequences[:, torch.arange((frames - 1) % stride, frames, stride)]
+
+
 def _batched(fn, x: torch.Tensor, batch: int) -> torch.Tensor:
     return torch.cat([fn(x[i : i + batch]) for i in range(0, len(x), batch)])
 
@@ -201,8 +210,7 @@ class TactileTask:
             mean, std = float(train.labels.mean()), float(train.labels.std().clamp_min(1e-6))
             targets = {k: (v - mean) / std for k, v in targets.items()}
             info = {"label_mean": mean, "label_std": std}
-        stride = cfg.frame_stride  # every stride-th frame of each grasp, the last one included
-        frames = {k: ds.readings.flip(1)[:, ::stride].flip(1) for k, ds in splits.items()}
+        frames = {k: _every_kth_frame(ds.readings, cfg.frame_stride) for k, ds in splits.items()}
         readings = frames["train"].numpy()
         return TaskData(
             {k: _with_rest(r, scaled) for k, r in frames.items()},

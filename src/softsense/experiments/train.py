@@ -81,9 +81,8 @@ def train_run(
     mask = None
     if not learned:
         mask = torch.from_numpy(fixed_placement(cfg, data).mask(n))
-    learner = CoLearner(
-        model, task.loss(cfg), colearn, fixed_mask=mask, score=_training_score(task, model, data)
-    )
+    score = _training_score(task, model, data) if learned else None
+    learner = CoLearner(model, task.loss(cfg), colearn, fixed_mask=mask, score=score)
     curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
     ckpt = folder / "checkpoint.pt"
     start = time.perf_counter()

@@ -158,3 +158,30 @@ def test_imitation_fits_the_gait_from_the_observed_latents():
     # trajectory, so it sees the recorded latents again.
     means = gait.reshape(10, 20, -1).mean(axis=1)
     assert np.abs(act.detach().numpy()[::20] - means).max() < 0.01
+
+
+def test_imitation_with_input_noise_gives_a_smoother_controller():
+    """Fitting on noisy copies of the latents flattens the controller around the gait: its
+    input Jacobian at the recorded latents is smaller than that of the exact fit, and it still
+    follows the gait's mean actuation."""
+    from softsense.control import imitate
+
+    model, state = _scene()
+    sensors = np.array([3, 40, 90, 150])
+    obs = _observer(len(sensors))
+    t = np.arange(200)[:, None] * model.dt
+    gait = 0.6 * np.sin(2 * np.pi * 4.0 * t + np.arange(model.num_groups)[None, :])
+
+    def jacobian_norm(ctrl) -> float:
+        x, v, C, F = (torch.from_numpy(getattr(state, f).numpy()).double() for f in "xvCF")
+        from softsense.sensing import sensor_readings_torch
+
+        z = obs(sensor_readings_torch(F[sensors], C[sensors])[None]).float()
+        return float(torch.autograd.functional.jacobian(ctrl, z).norm())
+
+    exact, _ = imitate(model, state, obs, sensors, gait, interval=20, epochs=1500)
+    smooth, rms = imitate(
+        model, state, obs, sensors, gait, interval=20, epochs=1500, input_noise=0.5
+    )
+    assert jacobian_norm(smooth) < 0.7 * jacobian_norm(exact)
+    assert rms < 0.3  # still close to the gait (its amplitude is 0.6)

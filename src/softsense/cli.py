@@ -745,6 +745,14 @@ def _add_control(sub) -> None:
         help="backpropagate through at most this many control intervals (0: the whole walk; "
         "the walk is chaotic in the weights, see docs/results.md); default %(default)s",
     )
+    p.add_argument(
+        "--imitation-noise",
+        type=float,
+        default=0.2,
+        help="the closed loop starts from an imitation of the open-loop gait fitted on latents "
+        "with this much Gaussian noise (fraction of each latent's std; 0: exact fit); "
+        "default %(default)s",
+    )
     p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
     p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
     p.add_argument("--workers", type=int, default=None, help="data generation processes")
@@ -758,6 +766,8 @@ def cmd_control(args) -> int:
         raise ValueError("--sensors and --iterations must be >= 1, --seconds and --interval > 0")
     if args.truncate < 0:
         raise ValueError(f"--truncate must be >= 0 (0: no truncation), got {args.truncate}")
+    if args.imitation_noise < 0:
+        raise ValueError(f"--imitation-noise must be >= 0, got {args.imitation_noise}")
     summary = run_control(
         args.robot,
         args.sensors,
@@ -770,6 +780,7 @@ def cmd_control(args) -> int:
         workers=args.workers,
         profile=args.profile,
         truncate=args.truncate or None,
+        imitation_noise=args.imitation_noise,
     )
     print(f"{'controller':<14}{'distance (cm)':>14}")
     for name, c in summary["controllers"].items():

@@ -267,10 +267,12 @@ def imitate(
     sensors: np.ndarray,
     actuation: np.ndarray,
     interval: int,
-    epochs: int = 2000,
+    epochs: int = 3000,
     lr: float = 3e-3,
     seed: int = 0,
     average: bool = False,
+    input_noise: float = 0.0,
+    copies: int = 8,
 ) -> tuple[LatentController, float]:
     """A closed-loop controller that starts from a gait: run the open-loop ``actuation``
     (steps, G), held piecewise constant over each control interval as the closed loop holds
@@ -278,7 +280,15 @@ def imitate(
     see `SensorReader`), and fit the controller (latent -> mean actuation of that interval)
     by least squares. Returns the controller and the fit's RMS error. The fitted controller
     still reads nothing but the sensors: it has learnt which actuation goes with which
-    observed body state along the gait."""
+    observed body state along the gait.
+
+    ``input_noise`` > 0: fit on ``copies`` noisy copies of the latents, each dimension
+    perturbed by Gaussian noise of ``input_noise`` times its standard deviation along the gait
+    (the RMS returned is still that of the clean latents). Why: in playback the closed loop
+    drifts off the recorded latents at once, and a controller fitted to the exact points
+    answers those nearby latents with large, arbitrary swings; noise makes it smooth around
+    the gait. On biped2d (tau = 20) it raised the playback distance from 16.7 / 15.1 cm
+    (two fit seeds, no noise) to 19.7 / 18.0 cm at 0.2 (docs/results.md)."""
     torch.manual_seed(seed)
     steps = len(actuation)
     x, v, C, F = _state_tensors(state)
@@ -296,9 +306,15 @@ def imitate(
     z, a = torch.stack(zs), torch.stack(targets).clamp(-0.999, 0.999)
     controller = LatentController(z.shape[1], a.shape[1])
     opt = torch.optim.Adam(controller.parameters(), lr=lr)
+    spread = input_noise * z.std(dim=0, keepdim=True)
+    reps = copies if input_noise > 0 else 1
+    z_fit, a_fit = z.repeat(reps, 1), a.repeat(reps, 1)
     for _ in range(epochs):
         opt.zero_grad()
-        loss = torch.mean((controller(z) - a) ** 2)
+        noisy = z_fit + spread * torch.randn_like(z_fit) if input_noise > 0 else z_fit
+        loss = torch.mean((controller(noisy) - a_fit) ** 2)
         loss.backward()
         opt.step()
-    return controller, float(loss.detach().sqrt())
+    with torch.no_grad():
+        rms = float(torch.mean((controller(z) - a) ** 2).sqrt())
+    return controller, rms

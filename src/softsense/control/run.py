@@ -6,7 +6,8 @@
 3. three controllers optimised for the distance walked in ``seconds`` with the same number of
    gradient iterations (the closed-loop ones backpropagate through at most ``truncate``
    control intervals, see `optimise_closed_loop`): the open-loop sinusoid controller; the closed loop (latent -> MLP),
-   started from an imitation of that open-loop gait (`imitate`); and the blind one (constant
+   started from an imitation of that open-loop gait (`imitate`, fitted on latents with
+   ``imitation_noise`` Gaussian noise so the controller is smooth around the gait); and the blind one (constant
    input -> MLP) from scratch;
 4. ``OUT/control.json`` (distances per iteration, settings), ``OUT/closed_loop.gif`` (the
    closed-loop walk, sensors marked), ``OUT/latent.png`` (the latent trajectory, first two
@@ -46,6 +47,7 @@ def run_control(
     progress: bool = True,
     profile: str = "quick",
     truncate: int | None = 5,
+    imitation_noise: float = 0.2,
 ) -> dict:
     """Run the experiment into ``out``; returns the summary written to ``control.json``."""
     from tqdm import tqdm
@@ -82,7 +84,10 @@ def run_control(
     # The closed loop starts from the open-loop gait, imitated from the observer's latents
     # (see `imitate`), then learns through the simulator; the blind one from scratch.
     t0 = time.perf_counter()
-    start, fit_rms = imitate(model, state, observer, particles, res.actuation, interval, seed=seed)
+    start, fit_rms = imitate(
+        model, state, observer, particles, res.actuation, interval, seed=seed,
+        input_noise=imitation_noise,
+    )  # fmt: skip
     imitation_s = time.perf_counter() - t0
     for name, blind in (("closed_loop", False), ("blind", True)):
         bar = tqdm(total=iterations, desc=f"{name} controller", unit="it", disable=not progress)
@@ -105,6 +110,7 @@ def run_control(
         "observer_config": asdict(cfg),
         "closed_loop_start": "imitation of the optimised open-loop gait from the latents",
         "truncate_intervals": truncate,
+        "imitation_input_noise": imitation_noise,
         "imitation_rms_actuation": fit_rms,
         "controllers": {
             name: {

@@ -129,7 +129,7 @@ def test_only_the_placed_sensors_reach_the_controller_and_blind_is_constant():
 def test_control_command_end_to_end(tmp_path, capsys):
     out = tmp_path / "ctl"
     args = ["control", "biped2d", "--sensors", "3", "--profile", "smoke", "--seconds", "0.02",
-            "--iterations", "2", "--out", str(out), "--workers", "1"]  # fmt: skip
+            "--iterations", "2", "--interval", "0.005", "--out", str(out), "--workers", "1"]  # fmt: skip
     assert main(args) == 0
     summary = json.loads((out / "control.json").read_text())
     assert set(summary["controllers"]) == {"closed_loop", "blind", "open_loop"}

@@ -736,7 +736,13 @@ def _add_control(sub) -> None:
     p.add_argument("--out", default="control-output", help="output folder (default: %(default)s)")
     p.add_argument("--seconds", type=float, default=0.5, help="simulated time per rollout")
     p.add_argument("--iterations", type=int, default=30, help="gradient iterations per controller")
-    p.add_argument("--interval", type=float, default=0.01, help="control interval in s")
+    p.add_argument(
+        "--interval",
+        type=float,
+        default=0.02,
+        help="control interval in s: the actuation is held this long (default %(default)s; on "
+        "biped2d 20 ms played the imitated gait back best, see docs/results.md)",
+    )
     p.add_argument("--lr", type=float, default=0.01, help="Adam learning rate of the MLP")
     p.add_argument(
         "--truncate",

@@ -306,7 +306,7 @@ def imitate(
     z, a = torch.stack(zs), torch.stack(targets).clamp(-0.999, 0.999)
     controller = LatentController(z.shape[1], a.shape[1])
     opt = torch.optim.Adam(controller.parameters(), lr=lr)
-    spread = input_noise * z.std(dim=0, keepdim=True)
+    spread = input_noise * z.std(dim=0, correction=0, keepdim=True)  # 0 for one step
     reps = copies if input_noise > 0 else 1
     z_fit, a_fit = z.repeat(reps, 1), a.repeat(reps, 1)
     for _ in range(epochs):

@@ -39,7 +39,7 @@ def run_control(
     out: str | Path = "control-output",
     seconds: float = 0.5,
     iterations: int = 30,
-    interval_s: float = 0.01,
+    interval_s: float = 0.02,
     lr: float = 0.01,
     data: str | None = None,
     workers: int | None = None,

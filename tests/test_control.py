@@ -185,3 +185,40 @@ def test_imitation_with_input_noise_gives_a_smoother_controller():
     )
     assert jacobian_norm(smooth) < 0.7 * jacobian_norm(exact)
     assert rms < 0.3  # still close to the gait (its amplitude is 0.6)
+
+
+def test_held_actuation_step_and_ramp():
+    from softsense.control import held_actuation
+
+    prev, cmd = torch.tensor([0.0, 1.0]), torch.tensor([1.0, -1.0])
+    step = held_actuation(prev, cmd, 4, "step")
+    assert torch.equal(step, cmd.expand(4, -1))
+    ramp = held_actuation(prev, cmd, 4, "ramp")
+    assert torch.allclose(ramp[:, 0], torch.tensor([0.25, 0.5, 0.75, 1.0]))
+    assert torch.allclose(ramp[:, 1], torch.tensor([0.5, 0.0, -0.5, -1.0]))
+    assert torch.equal(ramp[-1], cmd)  # the command is reached at the interval's end
+
+
+def test_ramp_imitation_plays_the_gait_back_through_the_ramp():
+    """With hold='ramp' the imitation's commands are the gait at each interval's end and the
+    closed loop ramps between them: its actuation follows the gait to the ramp's
+    interpolation error, far closer than a step hold of the same interval can."""
+    from softsense.control import imitate
+
+    model, state = _scene()
+    sensors = np.array([3, 40, 90, 150])
+    obs = _observer(len(sensors))
+    t = np.arange(200)[:, None] * model.dt
+    gait = 0.6 * np.sin(2 * np.pi * 4.0 * t + np.arange(model.num_groups)[None, :])
+    ctrl, rms = imitate(model, state, obs, sensors, gait, interval=20, epochs=1500, hold="ramp")
+    assert rms < 0.05
+    _, _, act = closed_loop_rollout(model, state, obs, ctrl.double(), sensors, 200, 20, hold="ramp")
+    # The first half: later, small fit errors have fed back through the body into the latents
+    # (the playback of any imitation drifts; this random toy observer is no exception).
+    act = act.detach().numpy()[:100]
+    assert np.abs(act[19::20] - gait[19:100:20]).max() < 0.05  # commands reached at the ends
+    step_error = np.abs(gait.reshape(10, 20, -1).mean(axis=1).repeat(20, axis=0) - gait)[:100]
+    # After the first interval (which ramps up from rest) the ramp tracks the sinusoid better.
+    assert np.abs(act - gait[:100])[20:].max() < 0.5 * step_error[20:].max()
+    with pytest.raises(ValueError, match="hold"):
+        closed_loop_rollout(model, state, obs, ctrl.double(), sensors, 40, 20, hold="cubic")

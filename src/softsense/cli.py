@@ -759,6 +759,14 @@ def _add_control(sub) -> None:
         "with this much Gaussian noise (fraction of each latent's std; 0: exact fit); "
         "default %(default)s",
     )
+    p.add_argument(
+        "--hold",
+        choices=("step", "ramp"),
+        default="step",
+        help="how the actuators follow each command: step (held constant over the interval) "
+        "or ramp (linear from the last command, reached at the interval's end); "
+        "default %(default)s",
+    )
     p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
     p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
     p.add_argument("--workers", type=int, default=None, help="data generation processes")
@@ -787,6 +795,7 @@ def cmd_control(args) -> int:
         profile=args.profile,
         truncate=args.truncate or None,
         imitation_noise=args.imitation_noise,
+        hold=args.hold,
     )
     print(f"{'controller':<14}{'distance (cm)':>14}")
     for name, c in summary["controllers"].items():

@@ -67,6 +67,7 @@ def closed_loop_rollout(
     engines: list[CheckpointedRollout] | None = None,
     average: bool = False,
     truncate: int | None = None,
+    hold: str = "step",
 ):
     """Run the closed loop for ``steps`` steps; returns (final x (P, d) tensor, latents
     (K, latent) tensor, actuation (steps, G) tensor). ``sensors``: particle indices of the
@@ -76,13 +77,16 @@ def closed_loop_rollout(
     just ended (see `SensorReader`) rather than their instantaneous values. ``truncate``:
     cut the gradient's path through the body state every ``truncate`` control intervals
     (truncated backpropagation through time, see `optimise_closed_loop`); the rollout itself
-    is unchanged."""
+    is unchanged. ``hold``: how the actuators follow each command (`held_actuation`)."""
+    if hold not in HOLDS:
+        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     x, v, C, F = _state_tensors(state)
     reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     ctrl_dtype = next(controller.parameters()).dtype
     readings = reader.instant(F, C)
     latents, acts = [], []
     carry = torch.zeros_like(x)
+    previous = torch.zeros(model.num_groups, dtype=torch.float64)
     for k, start in enumerate(range(0, steps, interval)):
         n = min(interval, steps - start)
         if truncate and k > 0 and k % truncate == 0:
@@ -90,10 +94,12 @@ def closed_loop_rollout(
             # the returned x keeps its value and the gradient is the sum over the windows.
             carry = carry + (x - x.detach())
             x, v, C, F, readings = (t.detach() for t in (x, v, C, F, readings))
+            previous = previous.detach()  # the ramp's start is part of the window's state
         z = observer(readings)  # (1, latent)
         a = controller(z.to(ctrl_dtype))[0].double()  # (G,)
         latents.append(z[0])
-        act = a.expand(n, -1)
+        act = held_actuation(previous, a, n, hold)
+        previous = a
         acts.append(act)
         engine = engines[k] if engines is not None else None
         x, v, C, F, readings = reader.advance(model, x, v, C, F, act, engine)
@@ -132,6 +138,23 @@ class SensorReader:
         return xs[-1], vs[-1], Cs[-1], Fs[-1], readings
 
 
+HOLDS = ("step", "ramp")
+
+
+def held_actuation(previous: torch.Tensor, command: torch.Tensor, n: int, hold: str):
+    """(n, G) actuation of one control interval of ``n`` steps that follows ``command`` (G,).
+
+    ``"step"``: zero-order hold, ``command`` for all n steps. ``"ramp"``: first-order hold, a
+    linear ramp from ``previous`` (the last command; zeros -- actuators at rest -- before the
+    first) that reaches ``command`` at the interval's last step: an actuator that cannot jump.
+    Why: a step hold every 20 ms cost the optimised biped2d open-loop gait 0.4 cm of 23.9; a
+    ramp 0.15 cm, and at 30 ms 0.6 cm against 2.9 (docs/results.md)."""
+    if hold == "step":
+        return command.expand(n, -1)
+    fraction = torch.arange(1, n + 1, dtype=command.dtype) / n
+    return previous + (command - previous) * fraction[:, None]
+
+
 def _state_tensors(state) -> tuple[torch.Tensor, ...]:
     """A Warp `State` as float64 tensors x, v (P, d) and C, F (P, d, d)."""
     return tuple(torch.from_numpy(getattr(state, f).numpy()).double() for f in "xvCF")
@@ -157,6 +180,7 @@ def optimise_closed_loop(
     controller: LatentController | None = None,
     average: bool = False,
     truncate: int | None = None,
+    hold: str = "step",
 ) -> ClosedLoopResult:
     """Maximise the distance walked in ``steps`` steps over the controller's weights, from a
     fresh seeded controller or from ``controller`` (e.g. one from `imitate`).
@@ -194,7 +218,7 @@ def optimise_closed_loop(
             p.grad = None
         x, z, act = closed_loop_rollout(
             model, state, observer, controller, sensors, steps, interval, engines, average,
-            truncate,
+            truncate, hold,
         )  # fmt: skip
         walked = _com_x(model, x) - x0
         (-walked).backward()
@@ -219,6 +243,7 @@ def optimise_closed_loop(
             "seed": seed,
             "average": average,
             "truncate": truncate,
+            "hold": hold,
             "search": "backtracking Adam",
         },
     )
@@ -273,12 +298,14 @@ def imitate(
     average: bool = False,
     input_noise: float = 0.0,
     copies: int = 8,
+    hold: str = "step",
 ) -> tuple[LatentController, float]:
     """A closed-loop controller that starts from a gait: run the open-loop ``actuation``
-    (steps, G), held piecewise constant over each control interval as the closed loop holds
-    it, record the observer's latent at every control step (read as the closed loop reads it,
-    see `SensorReader`), and fit the controller (latent -> mean actuation of that interval)
-    by least squares. Returns the controller and the fit's RMS error. The fitted controller
+    (steps, G) as the closed loop would play it with ``hold`` -- ``"step"``: each interval's
+    mean held constant; ``"ramp"``: a ramp to the gait's value at the interval's last step
+    (`held_actuation`) -- record the observer's latent at every control step (read as the
+    closed loop reads it, see `SensorReader`), and fit the controller (latent -> that
+    interval's command) by least squares. Returns the controller and the fit's RMS error. The fitted controller
     still reads nothing but the sensors: it has learnt which actuation goes with which
     observed body state along the gait.
 
@@ -294,16 +321,22 @@ def imitate(
     x, v, C, F = _state_tensors(state)
     reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     act = torch.from_numpy(np.asarray(actuation, np.float64))
+    if hold not in HOLDS:
+        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     zs, targets = [], []
+    previous = torch.zeros(act.shape[1], dtype=torch.float64)
     with torch.no_grad():
         readings = reader.instant(F, C)
         for start in range(0, steps, interval):
             chunk = act[start : start + interval]
             zs.append(observer(readings)[0].float())
-            held = chunk.mean(dim=0)  # what the closed loop will hold over the interval
-            targets.append(held.float())
-            x, v, C, F, readings = reader.advance(model, x, v, C, F, held.expand_as(chunk))
-    z, a = torch.stack(zs), torch.stack(targets).clamp(-0.999, 0.999)
+            # The command the controller should give here (within tanh's range).
+            command = (chunk.mean(dim=0) if hold == "step" else chunk[-1]).clamp(-0.999, 0.999)
+            targets.append(command.float())
+            played = held_actuation(previous, command, len(chunk), hold)
+            previous = command
+            x, v, C, F, readings = reader.advance(model, x, v, C, F, played)
+    z, a = torch.stack(zs), torch.stack(targets)
     controller = LatentController(z.shape[1], a.shape[1])
     opt = torch.optim.Adam(controller.parameters(), lr=lr)
     spread = input_noise * z.std(dim=0, correction=0, keepdim=True)  # 0 for one step

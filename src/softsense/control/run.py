@@ -48,6 +48,7 @@ def run_control(
     profile: str = "quick",
     truncate: int | None = 5,
     imitation_noise: float = 0.2,
+    hold: str = "step",
 ) -> dict:
     """Run the experiment into ``out``; returns the summary written to ``control.json``."""
     from tqdm import tqdm
@@ -86,7 +87,7 @@ def run_control(
     t0 = time.perf_counter()
     start, fit_rms = imitate(
         model, state, observer, particles, res.actuation, interval, seed=seed,
-        input_noise=imitation_noise,
+        input_noise=imitation_noise, hold=hold,
     )  # fmt: skip
     imitation_s = time.perf_counter() - t0
     for name, blind in (("closed_loop", False), ("blind", True)):
@@ -95,7 +96,7 @@ def run_control(
         res = optimise_closed_loop(
             model, state, observer, particles, steps, interval, iterations, lr, blind, seed,
             progress=lambda d, bar=bar: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
-            controller=None if blind else start, truncate=truncate,
+            controller=None if blind else start, truncate=truncate, hold=hold,
         )  # fmt: skip
         bar.close()
         results[name] = (res, time.perf_counter() - t0 + (0 if blind else imitation_s))
@@ -111,6 +112,7 @@ def run_control(
         "closed_loop_start": "imitation of the optimised open-loop gait from the latents",
         "truncate_intervals": truncate,
         "imitation_input_noise": imitation_noise,
+        "hold": hold,
         "imitation_rms_actuation": fit_rms,
         "controllers": {
             name: {

@@ -147,8 +147,10 @@ def held_actuation(previous: torch.Tensor, command: torch.Tensor, n: int, hold: 
     ``"step"``: zero-order hold, ``command`` for all n steps. ``"ramp"``: first-order hold, a
     linear ramp from ``previous`` (the last command; zeros -- actuators at rest -- before the
     first) that reaches ``command`` at the interval's last step: an actuator that cannot jump.
-    Why: a step hold every 20 ms cost the optimised biped2d open-loop gait 0.4 cm of 23.9; a
-    ramp 0.15 cm, and at 30 ms 0.6 cm against 2.9 (docs/results.md)."""
+    A step hold every 20 ms cost the optimised biped2d open-loop gait 0.4 cm of 23.9, a ramp
+    0.15 cm; yet in closed loop the ramp did worse (18.1 vs 23.1 cm after 30 iterations),
+    because the command is only reached one interval later (docs/results.md). Step is the
+    default."""
     if hold == "step":
         return command.expand(n, -1)
     fraction = torch.arange(1, n + 1, dtype=command.dtype) / n
@@ -305,9 +307,9 @@ def imitate(
     mean held constant; ``"ramp"``: a ramp to the gait's value at the interval's last step
     (`held_actuation`) -- record the observer's latent at every control step (read as the
     closed loop reads it, see `SensorReader`), and fit the controller (latent -> that
-    interval's command) by least squares. Returns the controller and the fit's RMS error. The fitted controller
-    still reads nothing but the sensors: it has learnt which actuation goes with which
-    observed body state along the gait.
+    interval's command) by least squares. Returns the controller and the fit's RMS error.
+    The fitted controller still reads nothing but the sensors: it has learnt which actuation
+    goes with which observed body state along the gait.
 
     ``input_noise`` > 0: fit on ``copies`` noisy copies of the latents, each dimension
     perturbed by Gaussian noise of ``input_noise`` times its standard deviation along the gait

@@ -35,6 +35,15 @@ def _observer(tau: int, dim: int = 2, reading_std: float = 0.01) -> DeployedObse
     return obs
 
 
+def _gait_scene():
+    """The crawler, 4 sensors, a random observer and a 200-step sinusoid gait (amplitude 0.6)."""
+    model, state = _scene()
+    sensors = np.array([3, 40, 90, 150])
+    t = np.arange(200)[:, None] * model.dt
+    gait = 0.6 * np.sin(2 * np.pi * 4.0 * t + np.arange(model.num_groups)[None, :])
+    return model, state, sensors, _observer(len(sensors)), gait
+
+
 def test_closed_loop_gradient_matches_finite_differences():
     """d(distance)/d(controller weight) through the simulator, the strain readings and the
     frozen encoder, against central differences (float64 simulation)."""
@@ -146,11 +155,7 @@ def test_control_command_end_to_end(tmp_path, capsys):
 def test_imitation_fits_the_gait_from_the_observed_latents():
     from softsense.control import imitate
 
-    model, state = _scene()
-    sensors = np.array([3, 40, 90, 150])
-    obs = _observer(len(sensors))
-    t = np.arange(200)[:, None] * model.dt
-    gait = 0.6 * np.sin(2 * np.pi * 4.0 * t + np.arange(model.num_groups)[None, :])
+    model, state, sensors, obs, gait = _gait_scene()
     ctrl, rms = imitate(model, state, obs, sensors, gait, interval=20, epochs=1500)
     assert rms < 0.05  # 10 control steps, distinct latents: the MLP can fit them
     _, _, act = closed_loop_rollout(model, state, obs, ctrl.double(), sensors, 200, 20)
@@ -166,11 +171,7 @@ def test_imitation_with_input_noise_gives_a_smoother_controller():
     follows the gait's mean actuation."""
     from softsense.control import imitate
 
-    model, state = _scene()
-    sensors = np.array([3, 40, 90, 150])
-    obs = _observer(len(sensors))
-    t = np.arange(200)[:, None] * model.dt
-    gait = 0.6 * np.sin(2 * np.pi * 4.0 * t + np.arange(model.num_groups)[None, :])
+    model, state, sensors, obs, gait = _gait_scene()
 
     def jacobian_norm(ctrl) -> float:
         x, v, C, F = (torch.from_numpy(getattr(state, f).numpy()).double() for f in "xvCF")
@@ -205,11 +206,7 @@ def test_ramp_imitation_plays_the_gait_back_through_the_ramp():
     interpolation error, far closer than a step hold of the same interval can."""
     from softsense.control import imitate
 
-    model, state = _scene()
-    sensors = np.array([3, 40, 90, 150])
-    obs = _observer(len(sensors))
-    t = np.arange(200)[:, None] * model.dt
-    gait = 0.6 * np.sin(2 * np.pi * 4.0 * t + np.arange(model.num_groups)[None, :])
+    model, state, sensors, obs, gait = _gait_scene()
     ctrl, rms = imitate(model, state, obs, sensors, gait, interval=20, epochs=1500, hold="ramp")
     assert rms < 0.05
     _, _, act = closed_loop_rollout(model, state, obs, ctrl.double(), sensors, 200, 20, hold="ramp")

@@ -78,8 +78,6 @@ def closed_loop_rollout(
     cut the gradient's path through the body state every ``truncate`` control intervals
     (truncated backpropagation through time, see `optimise_closed_loop`); the rollout itself
     is unchanged. ``hold``: how the actuators follow each command (`held_actuation`)."""
-    if hold not in HOLDS:
-        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     x, v, C, F = _state_tensors(state)
     reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     ctrl_dtype = next(controller.parameters()).dtype
@@ -150,9 +148,12 @@ def held_actuation(previous: torch.Tensor, command: torch.Tensor, n: int, hold: 
     A step hold every 20 ms cost the optimised biped2d open-loop gait 0.4 cm of 23.9, a ramp
     0.15 cm; yet in closed loop the ramp did worse (18.1 vs 23.1 cm after 30 iterations),
     because the command is only reached one interval later (docs/results.md). Step is the
-    default."""
+    default. Raises ValueError for any other ``hold`` (before the first interval is simulated,
+    since every rollout calls this first)."""
     if hold == "step":
         return command.expand(n, -1)
+    if hold != "ramp":
+        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     fraction = torch.arange(1, n + 1, dtype=command.dtype) / n
     return previous + (command - previous) * fraction[:, None]
 
@@ -323,8 +324,6 @@ def imitate(
     x, v, C, F = _state_tensors(state)
     reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     act = torch.from_numpy(np.asarray(actuation, np.float64))
-    if hold not in HOLDS:
-        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     zs, targets = [], []
     previous = torch.zeros(act.shape[1], dtype=torch.float64)
     with torch.no_grad():

@@ -5,10 +5,10 @@
    finished) -- its frozen encoder is the observer;
 3. three controllers optimised for the distance walked in ``seconds`` with the same number of
    gradient iterations (the closed-loop ones backpropagate through at most ``truncate``
-   control intervals, see `optimise_closed_loop`): the open-loop sinusoid controller; the closed loop (latent -> MLP),
-   started from an imitation of that open-loop gait (`imitate`, fitted on latents with
-   ``imitation_noise`` Gaussian noise so the controller is smooth around the gait); and the blind one (constant
-   input -> MLP) from scratch;
+   control intervals, see `optimise_closed_loop`): the open-loop sinusoid controller; the
+   closed loop (latent -> MLP), started from an imitation of that open-loop gait (`imitate`,
+   fitted on latents with ``imitation_noise`` Gaussian noise so the controller is smooth
+   around the gait); and the blind one (constant input -> MLP) from scratch;
 4. ``OUT/control.json`` (distances per iteration, settings), ``OUT/closed_loop.gif`` (the
    closed-loop walk, sensors marked), ``OUT/latent.png`` (the latent trajectory, first two
    principal components: a cyclic gait draws a loop) and ``OUT/distance.png``.

@@ -148,7 +148,8 @@ def test_cli_inspect_and_stiffness_generation(tmp_path, capsys):
         == 0
     )
     labels = open_dataset(path).load("label")
-    assert np.all((labels >= 0) & (labels <= 4)) and np.ptp(labels) > 0.5
+    lo, hi = PROFILES["smoke"].log10_E_range
+    assert np.all((labels >= lo) & (labels <= hi)) and np.ptp(labels) > 0.5
     E = open_dataset(path).load("object_E")
     np.testing.assert_allclose(np.log10(E), labels, rtol=1e-5)
     capsys.readouterr()
@@ -192,3 +193,33 @@ def test_generation_and_experiment_runs_on_a_real_local_ray_instance(reference, 
         for name, value in metrics.items():
             if name != "wall_s":
                 assert on_ray[key][name] == value, (key, name)
+
+
+def _ball_readings(log10_e: float, size: float) -> np.ndarray:
+    """Readings of one noise-free quick-profile grasp of a centred ball (T, N, 4)."""
+    from dataclasses import replace
+
+    from softsense.data.grasp import simulate_item
+
+    prof = replace(PROFILES["quick"], actuator_noise=0.0)
+    params = {"shape": "ball", "label": log10_e, "size": size, "offset": 0.0}
+    return simulate_item("grasp-stiffness", prof, params | {"E": 10.0**log10_e, "noise_seed": 0})[
+        "readings"
+    ]
+
+
+def test_stiffness_range_is_one_the_gripper_can_feel():
+    """A quarter decade changes the readings at both ends of the stiffness range, for the
+    smallest and largest ball -- unlike below ~10^2.6 Pa, where the ball slumps under its own
+    weight below the fingertips and (for a small ball) every grasp records the same readings."""
+    lo, hi = PROFILES["paper"].log10_E_range
+    small, large = PROFILES["paper"].size_range
+
+    def change(a: float, b: float, size: float) -> float:
+        return float(np.sqrt(((_ball_readings(a, size) - _ball_readings(b, size)) ** 2).mean()))
+
+    for size in (small, large):
+        assert change(lo, lo + 0.25, size) > 1e-2
+    assert change(hi - 0.25, hi, (small + large) / 2) > 1e-2
+    # The paper's soft end (in SI units, with this gripper) is indistinguishable.
+    assert change(1.0, 2.0, small) < 1e-3

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from softsense.data import generate
+from softsense.data.grasp import PROFILES
 from softsense.experiments import GridConfig, RunConfig, plan_runs
 from softsense.experiments.layout import read_json
 from softsense.experiments.tasks import make_task
@@ -85,7 +86,8 @@ def test_stiffness_regression_run(grasp_stores, tmp_path):
     metrics = train_run(cfg, tmp_path / "run")
     pred = np.load(tmp_path / "run" / "predictions.npz")
     truth, guess = pred["truth_log10_E"], pred["predicted_log10_E"]
-    assert np.all((truth >= 0) & (truth <= 4))  # log10 E in the profile's [0, 4]
+    lo, hi = PROFILES["smoke"].log10_E_range
+    assert np.all((truth >= lo) & (truth <= hi))  # log10 E in the profile's range
     rmse = float(np.sqrt(np.mean((guess - truth) ** 2)))
     assert metrics["test_log10_E_rmse"] == pytest.approx(rmse, rel=1e-5)
 

@@ -474,7 +474,7 @@ def _add_data(sub) -> None:
         description="Generate dataset KIND into PATH. Interrupting at any moment and running the "
         "same command again resumes and ends with exactly the dataset an uninterrupted run "
         "gives. Kinds: grasp-shape (4 classes: square, diamond, triangle, no object), "
-        "grasp-stiffness (ball, E log-uniform in [1, 1e4] Pa), motion (gradient-based "
+        "grasp-stiffness (ball, E log-uniform in [1e3, 1e6] Pa), motion (gradient-based "
         "optimisation of a sinusoid controller of --robot; every iteration of every restart "
         "is stored).",
     )

@@ -5,7 +5,15 @@ ramp to full contraction, the outer ones stay relaxed) with Gaussian actuator no
 object whose position and size are randomised:
 
 - ``grasp-shape``: four classes -- square, diamond, triangle, no object -- in equal numbers;
-- ``grasp-stiffness``: a ball whose Young's modulus is log-uniform over [1, 1e4] Pa.
+- ``grasp-stiffness``: a ball whose Young's modulus is log-uniform over [1e3, 1e6] Pa.
+
+The paper draws E from 1 to 1e4 in its simulator's units. In SI units, with our gripper
+(E = 5e4 Pa) and objects of 500 kg/m^3, a ball softer than about 10^2.6 Pa slumps under its own
+weight (rho g h ~ 400 Pa) below the fingertips: the gripper barely touches it, and grasps of
+softer balls record the same readings (measured, centred 8 cm ball: identical to 1e-4 for all
+E <= 10^2.5 Pa; a 10 cm puddle still brushes the fingers). The range is
+therefore the paper's width-in-decades shifted to where the gripper can feel the ball; the
+readings still change with E at 1e6 Pa, 20x stiffer than the gripper.
 
 Each simulation is one item of the store: ``readings`` (T, N, 2d) of the N candidate sensors,
 ``label`` (class index, or log10 E), and the drawn object parameters. Items are independent
@@ -36,7 +44,9 @@ class GraspProfile:
     """Sizes of a grasp dataset. ``per_class``: simulations per shape class; ``stiffness``:
     simulations of the ball; ``frames``: T recorded frames over ``duration_s`` seconds;
     ``candidates``: N candidate sensors; ``actuator_noise``: std of the per-step Gaussian
-    actuation noise (fraction of full actuation)."""
+    actuation noise (fraction of full actuation); ``size_range`` (m) and ``offset_range`` (m):
+    object size and horizontal offset, uniform; ``log10_E_range``: the ball's log10 Young's
+    modulus (Pa), uniform; ``shape_E``: the shapes' Young's modulus (Pa)."""
 
     name: str
     per_class: int
@@ -47,7 +57,7 @@ class GraspProfile:
     actuator_noise: float = 0.05
     size_range: tuple[float, float] = (0.06, 0.1)
     offset_range: float = 0.015
-    log10_E_range: tuple[float, float] = (0.0, 4.0)
+    log10_E_range: tuple[float, float] = (3.0, 6.0)
     shape_E: float = 5e3
 
 

@@ -26,8 +26,8 @@ def grasp_object(
     spacing: float = 1.0 / 256,
 ) -> Robot:
     """A 2D object of ``kind`` with edge length (or diameter) ``size`` (m) whose bounding box is
-    centred at ``center`` (m, domain coordinates) and Young's modulus ``E`` (Pa; the paper varies it from 1 to 1e4
-    for the stiffness regression task).
+    centred at ``center`` (m, domain coordinates) and Young's modulus ``E`` (Pa; the stiffness
+    regression task draws it from 1e3 to 1e6, see `softsense.data.grasp`).
 
     ``square``: axis-aligned square; ``diamond``: the square rotated by 45 degrees;
     ``triangle``: equilateral, pointing up; ``ball``: disc of diameter ``size``.

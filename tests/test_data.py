@@ -81,7 +81,7 @@ def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path
 
 def test_other_settings_never_overwrite(reference, tmp_path):
     before = _tree_digest(reference)
-    with pytest.raises(DatasetError, match="different settings.*not changed"):
+    with pytest.raises(DatasetError, match=r"different settings \(seed: stored 0, asked 1\).*not"):
         generate("grasp-shape", str(reference), profile="smoke", seed=1, workers=1, progress=False)
     with pytest.raises(DatasetError, match="different kind"):
         generate("grasp-stiffness", str(reference), profile="smoke", workers=1, progress=False)
@@ -90,6 +90,26 @@ def test_other_settings_never_overwrite(reference, tmp_path):
     (tmp_path / "junk" / "notes.txt").write_text("mine")
     with pytest.raises(DatasetError, match="not empty"):
         generate("grasp-shape", str(tmp_path / "junk"), profile="smoke", progress=False)
+
+
+def test_a_kinds_settings_hold_only_what_shapes_its_data(monkeypatch, reference):
+    """Changing the stiffness range leaves shape datasets valid, but not stiffness ones."""
+    from dataclasses import replace
+
+    from softsense.data import grasp
+
+    prof = grasp.PROFILES["smoke"]
+    other = replace(prof, log10_E_range=(0.0, 1.0))
+    assert grasp.profile_settings("grasp-shape", other) == grasp.profile_settings(
+        "grasp-shape", prof
+    )
+    assert grasp.profile_settings("grasp-stiffness", other) != grasp.profile_settings(
+        "grasp-stiffness", prof
+    )
+    # The reference shape store reopens under the changed profile (nothing left to do).
+    monkeypatch.setitem(grasp.PROFILES, "smoke", other)
+    store = generate("grasp-shape", str(reference), profile="smoke", workers=1, progress=False)
+    assert store.done_mask().all()
 
 
 def _copy(src: Path, dst: Path) -> Path:

@@ -69,7 +69,7 @@ def generate(
     n = grasp.item_count(kind, prof)
     settings = {
         "kind": kind,
-        "profile": asdict(prof),
+        "profile": grasp.profile_settings(kind, prof),
         "seed": seed,
         "softsense": __version__,
         "generator": "grasp closing trajectory v1",

@@ -70,6 +70,19 @@ PROFILES = {
 }
 
 
+#: Profile fields that do not affect a dataset of each kind. They are left out of its stored
+#: settings, so that changing, e.g., the stiffness range does not invalidate shape datasets.
+_UNUSED_BY_KIND = {
+    "grasp-shape": ("stiffness", "log10_E_range"),
+    "grasp-stiffness": ("per_class", "shape_E"),
+}
+
+
+def profile_settings(kind: str, profile: GraspProfile) -> dict:
+    """The fields of ``profile`` that determine a ``kind`` dataset (stored in its settings)."""
+    return {k: v for k, v in asdict(profile).items() if k not in _UNUSED_BY_KIND[kind]}
+
+
 def item_count(kind: str, profile: GraspProfile) -> int:
     return profile.per_class * len(SHAPE_CLASSES) if kind == "grasp-shape" else profile.stiffness
 

@@ -56,6 +56,20 @@ def _canonical(obj) -> str:
     return json.dumps(obj, sort_keys=True, default=str)
 
 
+def _differences(want, have, prefix: str = "") -> list[str]:
+    """Where two JSON settings differ: ``"key.sub: stored S, asked A"`` per differing leaf."""
+    if isinstance(want, dict) and isinstance(have, dict):
+        out = []
+        for k in sorted(set(want) | set(have)):
+            name = f"{prefix}{k}"
+            if k not in have or k not in want:
+                out.append(f"{name}: {'not stored' if k not in have else 'stored but not asked'}")
+            else:
+                out += _differences(want[k], have[k], name + ".")
+        return out
+    return [] if want == have else [f"{prefix.rstrip('.')}: stored {have}, asked {want}"]
+
+
 class DatasetStore:
     """Open (or create) a store for ``items`` items of ``fields`` made with ``settings``.
 
@@ -115,9 +129,11 @@ class DatasetStore:
             }
             if want != have:
                 diff = [k for k in want if want[k] != have[k]]
+                detail = _differences(json.loads(want["settings"]), json.loads(have["settings"]))
                 raise DatasetError(
-                    f"{path} already holds a dataset made with different {', '.join(diff)}; "
-                    "it was not changed. Delete it or choose another --out to start anew."
+                    f"{path} already holds a dataset made with different {', '.join(diff)}"
+                    + (f" ({'; '.join(detail)})" if "settings" in diff else "")
+                    + "; it was not changed. Delete it or choose another --out to start anew."
                 )
             return store
         if Path(path).exists() and any(Path(path).iterdir()):

@@ -4,8 +4,10 @@ based local process pool (Warp and torch are not fork-safe)."""
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
+import threading
 from collections.abc import Callable, Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 
 
 def ray_results(address: str, fn: Callable, jobs: dict) -> Iterator[tuple[object, object]]:
@@ -28,15 +30,47 @@ def ray_results(address: str, fn: Callable, jobs: dict) -> Iterator[tuple[object
 
 
 def pool_results(workers: int, fn: Callable, jobs: dict) -> Iterator[tuple[object, object]]:
-    """The same over a local pool of ``workers`` spawned processes (in this process if 1)."""
+    """The same over a local pool of ``workers`` spawned processes (in this process if 1).
+
+    If the loop is interrupted -- Ctrl-C, SIGTERM (e.g. ``kill``, a cluster's time limit), an
+    exception in a job, or the consumer stopping -- the workers are terminated at once. Why:
+    a SIGTERM used to kill only this process and leave its workers running their jobs as
+    orphans, which then raced a restarted grid for the same run folders (seen in practice).
+    Jobs that write checkpoints (training runs, dataset items) resume when rerun."""
     if workers <= 1 or len(jobs) <= 1:
         for key, args in jobs.items():
             yield key, fn(*args)
         return
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending = {pool.submit(fn, *args): key for key, args in jobs.items()}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                yield pending.pop(fut), fut.result()
+    with _sigterm_unwinds():
+        pool = mp.get_context("spawn").Pool(workers)
+        try:
+            yield from pool.imap_unordered(_keyed, [(key, fn, args) for key, args in jobs.items()])
+            pool.close()
+        except BaseException:
+            pool.terminate()
+            raise
+        finally:
+            pool.join()
+
+
+def _keyed(job: tuple) -> tuple[object, object]:
+    key, fn, args = job
+    return key, fn(*args)
+
+
+@contextmanager
+def _sigterm_unwinds():
+    """While active, SIGTERM raises KeyboardInterrupt (so ``finally`` blocks run) instead of
+    ending the process on the spot. Only the main thread may set signal handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -11,9 +11,10 @@ The paper draws E from 1 to 1e4 in its simulator's units. In SI units, with our 
 (E = 5e4 Pa) and objects of 500 kg/m^3, a ball softer than about 10^2.6 Pa slumps under its own
 weight (rho g h ~ 400 Pa) below the fingertips: the gripper barely touches it, and grasps of
 softer balls record the same readings (measured, centred 8 cm ball: identical to 1e-4 for all
-E <= 10^2.5 Pa; a 10 cm puddle still brushes the fingers). The range is
-therefore the paper's width-in-decades shifted to where the gripper can feel the ball; the
-readings still change with E at 1e6 Pa, 20x stiffer than the gripper.
+E <= 10^2.5 Pa; a 10 cm puddle still brushes the fingers). The range therefore sits where
+the gripper can feel the ball: the readings still change with E at 1e6 Pa, 20x stiffer than
+the gripper. It spans 3 decades, one fewer than the paper's 4, because stiffer balls need
+smaller time steps (a 1e6 Pa ball costs about 6 times a 1e4 Pa one).
 
 Each simulation is one item of the store: ``readings`` (T, N, 2d) of the N candidate sensors,
 ``label`` (class index, or log10 E), and the drawn object parameters. Items are independent

@@ -200,6 +200,53 @@ def test_held_actuation_step_and_ramp():
     assert torch.equal(ramp[-1], cmd)  # the command is reached at the interval's end
 
 
+def test_line_hold_goes_from_the_first_to_the_last_value():
+    from softsense.control import command_size, held_actuation
+
+    cmd = torch.tensor([0.5, -1.0, -0.5, 1.0])  # 2 groups: starts (0.5, -1), ends (-0.5, 1)
+    assert command_size(2, "line") == 4 and command_size(2, "step") == 2
+    line = held_actuation(None, cmd, 5, "line")
+    assert line.shape == (5, 2)
+    assert torch.equal(line[0], cmd[:2]) and torch.equal(line[-1], cmd[2:])  # no lag
+    assert torch.allclose(line[:, 1], torch.tensor([-1.0, -0.5, 0.0, 0.5, 1.0]))
+    assert torch.equal(held_actuation(None, cmd, 1, "line"), cmd[None, :2])  # one step: start
+    with pytest.raises(ValueError, match="hold"):
+        command_size(2, "cubic")
+
+
+def test_line_command_is_the_least_squares_segment():
+    from softsense.control import held_actuation, line_command
+
+    u = torch.linspace(0, 1, 7, dtype=torch.float64)[:, None]
+    straight = torch.cat([0.2 + 0.5 * u, -0.3 * u], dim=1)  # (7, 2) exactly linear
+    ends = line_command(straight)
+    assert torch.allclose(ends, torch.tensor([0.2, 0.0, 0.7, -0.3], dtype=torch.float64))
+    curve = 0.8 * torch.sin(1.5 * u)  # a rising bend: a segment follows it, a constant cannot
+    fit = held_actuation(None, line_command(curve), 7, "line")
+    residual = float(((fit - curve) ** 2).sum())
+    assert residual < float(((curve - curve.mean()) ** 2).sum()) / 10
+    # The least-squares residual is orthogonal to the segment's two hat functions.
+    design = torch.cat([1 - u, u], dim=1)
+    assert torch.allclose(design.T @ (fit - curve), torch.zeros(2, 1, dtype=torch.float64))
+    assert line_command(torch.full((3, 1), 5.0, dtype=torch.float64)).max() < 1  # tanh's range
+
+
+def test_line_imitation_follows_the_gait_closer_than_a_step():
+    """With hold='line' the imitation's commands are each interval's best line segment of the
+    gait, played from the interval's start: the closed loop's actuation follows the sinusoid
+    far closer than the step hold's staircase of the same interval."""
+    from softsense.control import imitate
+
+    model, state, sensors, obs, gait = _gait_scene()
+    ctrl, rms = imitate(model, state, obs, sensors, gait, interval=20, epochs=1500, hold="line")
+    assert rms < 0.05
+    assert ctrl.net[-1].out_features == 2 * model.num_groups
+    _, _, act = closed_loop_rollout(model, state, obs, ctrl.double(), sensors, 200, 20, hold="line")
+    act = act.detach().numpy()[:100]  # the first half, before fit errors feed back (see above)
+    step_error = np.abs(gait.reshape(10, 20, -1).mean(axis=1).repeat(20, axis=0) - gait)[:100]
+    assert np.abs(act - gait[:100]).max() < 0.5 * step_error.max()
+
+
 def test_ramp_imitation_plays_the_gait_back_through_the_ramp():
     """With hold='ramp' the imitation's commands are the gait at each interval's end and the
     closed loop ramps between them: its actuation follows the gait to the ramp's

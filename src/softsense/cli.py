@@ -761,10 +761,11 @@ def _add_control(sub) -> None:
     )
     p.add_argument(
         "--hold",
-        choices=("step", "ramp"),
+        choices=("step", "ramp", "line"),
         default="step",
         help="how the actuators follow each command: step (held constant over the interval) "
-        "or ramp (linear from the last command, reached at the interval's end); "
+        "ramp (linear from the last command, reached at the interval's end) or line (the "
+        "controller sets each interval's start and end value: a line segment without lag); "
         "default %(default)s",
     )
     p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")

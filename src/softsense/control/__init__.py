@@ -8,8 +8,10 @@ from .closed_loop import (
     ClosedLoopResult,
     LatentController,
     closed_loop_rollout,
+    command_size,
     held_actuation,
     imitate,
+    line_command,
     optimise_closed_loop,
     optimise_open_loop,
 )
@@ -18,8 +20,10 @@ __all__ = [
     "ClosedLoopResult",
     "LatentController",
     "closed_loop_rollout",
+    "command_size",
     "held_actuation",
     "imitate",
+    "line_command",
     "optimise_closed_loop",
     "optimise_open_loop",
 ]

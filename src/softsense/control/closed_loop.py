@@ -30,13 +30,14 @@ from ..sim.torch_bridge import simulate
 
 
 class LatentController(nn.Module):
-    """(B, latent) observer state -> (B, G) actuation in [-1, 1]. ``blind=True`` replaces the
-    input by a constant (ones), the baseline that cannot see the robot."""
+    """(B, latent) observer state -> (B, outputs) commands in [-1, 1]: ``outputs`` is
+    `command_size` (G actuator groups, or 2 G for the ``"line"`` hold). ``blind=True``
+    replaces the input by a constant (ones), the baseline that cannot see the robot."""
 
-    def __init__(self, latent: int, groups: int, hidden: int = 32, blind: bool = False) -> None:
+    def __init__(self, latent: int, outputs: int, hidden: int = 32, blind: bool = False) -> None:
         super().__init__()
         self.blind = blind
-        self.net = nn.Sequential(nn.Linear(latent, hidden), nn.Tanh(), nn.Linear(hidden, groups))
+        self.net = nn.Sequential(nn.Linear(latent, hidden), nn.Tanh(), nn.Linear(hidden, outputs))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         if self.blind:
@@ -85,6 +86,7 @@ def closed_loop_rollout(
     latents, acts = [], []
     carry = torch.zeros_like(x)
     previous = torch.zeros(model.num_groups, dtype=torch.float64)
+    command_size(model.num_groups, hold)  # an unknown hold fails before any simulation
     for k, start in enumerate(range(0, steps, interval)):
         n = min(interval, steps - start)
         if truncate and k > 0 and k % truncate == 0:
@@ -136,26 +138,58 @@ class SensorReader:
         return xs[-1], vs[-1], Cs[-1], Fs[-1], readings
 
 
-HOLDS = ("step", "ramp")
+HOLDS = ("step", "ramp", "line")
+
+
+def command_size(groups: int, hold: str) -> int:
+    """How many numbers the controller gives per control step for ``groups`` actuator groups:
+    G for the ``"step"`` and ``"ramp"`` holds, 2 G (start and end values) for ``"line"``.
+    Raises ValueError for an unknown ``hold``."""
+    if hold not in HOLDS:
+        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
+    return 2 * groups if hold == "line" else groups
 
 
 def held_actuation(previous: torch.Tensor, command: torch.Tensor, n: int, hold: str):
-    """(n, G) actuation of one control interval of ``n`` steps that follows ``command`` (G,).
+    """(n, G) actuation of one control interval of ``n`` steps that follows ``command``
+    ((G,), or (2 G,) for ``"line"``).
 
     ``"step"``: zero-order hold, ``command`` for all n steps. ``"ramp"``: first-order hold, a
     linear ramp from ``previous`` (the last command; zeros -- actuators at rest -- before the
     first) that reaches ``command`` at the interval's last step: an actuator that cannot jump.
+    ``"line"``: the command is the interval's first G values and then its last G values; the
+    actuation goes linearly from the one to the other over the interval (a line segment
+    chosen at each control step, from the state just read, so there is no lag).
+
     A step hold every 20 ms cost the optimised biped2d open-loop gait 0.4 cm of 23.9, a ramp
     0.15 cm; yet in closed loop the ramp did worse (18.1 vs 23.1 cm after 30 iterations),
-    because the command is only reached one interval later (docs/results.md). Step is the
-    default. Raises ValueError for any other ``hold`` (before the first interval is simulated,
-    since every rollout calls this first)."""
+    because the command is only reached one interval later (docs/results.md). The line
+    segments follow the gait without that lag. Raises ValueError for any other ``hold``
+    (before the first interval is simulated, since every rollout calls this first)."""
     if hold == "step":
         return command.expand(n, -1)
+    if hold == "line":
+        groups = len(command) // 2
+        fraction = torch.arange(n, dtype=command.dtype) / max(n - 1, 1)
+        return command[:groups] + (command[groups:] - command[:groups]) * fraction[:, None]
     if hold != "ramp":
         raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     fraction = torch.arange(1, n + 1, dtype=command.dtype) / n
     return previous + (command - previous) * fraction[:, None]
+
+
+def line_command(chunk: torch.Tensor) -> torch.Tensor:
+    """The ``"line"`` hold's command (2 G,) that follows a stretch of actuation ``chunk``
+    (n, G) best: the least-squares line over the interval, as its (first, last) values,
+    clipped to tanh's open range."""
+    n = len(chunk)
+    if n == 1:
+        ends = torch.cat([chunk[0], chunk[0]])
+    else:
+        u = torch.arange(n, dtype=chunk.dtype) / (n - 1)
+        design = torch.stack([1 - u, u], dim=1)  # (n, 2): weights of the first and last value
+        ends = torch.linalg.lstsq(design, chunk).solution.reshape(-1)  # (first G, last G)
+    return ends.clamp(-0.999, 0.999)
 
 
 def _state_tensors(state) -> tuple[torch.Tensor, ...]:
@@ -206,7 +240,7 @@ def optimise_closed_loop(
         p.requires_grad_(False)
     latent = observer(torch.zeros(1, len(sensors), 2 * model.dim)).shape[-1]
     if controller is None:
-        controller = LatentController(latent, model.num_groups, blind=blind)
+        controller = LatentController(latent, command_size(model.num_groups, hold), blind=blind)
     params = list(controller.parameters())
     dtype = params[0].dtype
     search = BacktrackingAdam(parameters_to_vector(params).detach().double().numpy(), lr)
@@ -305,8 +339,9 @@ def imitate(
 ) -> tuple[LatentController, float]:
     """A closed-loop controller that starts from a gait: run the open-loop ``actuation``
     (steps, G) as the closed loop would play it with ``hold`` -- ``"step"``: each interval's
-    mean held constant; ``"ramp"``: a ramp to the gait's value at the interval's last step
-    (`held_actuation`) -- record the observer's latent at every control step (read as the
+    mean held constant; ``"ramp"``: a ramp to the gait's value at the interval's last step;
+    ``"line"``: the interval's least-squares line segment (`line_command`, `held_actuation`)
+    -- record the observer's latent at every control step (read as the
     closed loop reads it, see `SensorReader`), and fit the controller (latent -> that
     interval's command) by least squares. Returns the controller and the fit's RMS error.
     The fitted controller still reads nothing but the sensors: it has learnt which actuation
@@ -332,7 +367,10 @@ def imitate(
             chunk = act[start : start + interval]
             zs.append(observer(readings)[0].float())
             # The command the controller should give here (within tanh's range).
-            command = (chunk.mean(dim=0) if hold == "step" else chunk[-1]).clamp(-0.999, 0.999)
+            if hold == "line":
+                command = line_command(chunk)
+            else:
+                command = (chunk.mean(0) if hold == "step" else chunk[-1]).clamp(-0.999, 0.999)
             targets.append(command.float())
             played = held_actuation(previous, command, len(chunk), hold)
             previous = command

@@ -763,7 +763,7 @@ def _add_control(sub) -> None:
         "--hold",
         choices=("step", "ramp", "line"),
         default="step",
-        help="how the actuators follow each command: step (held constant over the interval) "
+        help="how the actuators follow each command: step (held constant over the interval), "
         "ramp (linear from the last command, reached at the interval's end) or line (the "
         "controller sets each interval's start and end value: a line segment without lag); "
         "default %(default)s",

@@ -193,7 +193,7 @@ def test_generation_and_experiment_runs_on_a_real_local_ray_instance(reference, 
         g = GridConfig(
             robots=[], budgets=[3], methods=["random", "qr"], seeds=1, profile="smoke",
             out=str(out), data_dir=str(tmp_path / "data"), tasks=["grasp-shape"],
-            run={"epochs": 2},
+            run={"epochs": 1, "warmup_epochs": 0, "max_sparsify_epochs": 1},
         )  # fmt: skip
         run_grid(g, workers=1, ray=ray_address, progress=False)
         return {p.relative_to(out): read_json(p / "metrics.json") for p in finished_runs(out)}

@@ -67,10 +67,13 @@ def test_interrupted_run_resumes_to_the_numbers_of_an_uninterrupted_one(motion_s
 
 
 @pytest.mark.parametrize("method", ["random", "qr", "variance", "farthest_point"])
-def test_fixed_placements_train_the_same_network_for_epochs(motion_store, tmp_path, method):
-    metrics = train_run(_cfg(motion_store, method), tmp_path / method)
+def test_fixed_placements_train_as_long_as_a_learned_run_may(motion_store, tmp_path, method):
+    cfg = _cfg(motion_store, method)
+    metrics = train_run(cfg, tmp_path / method)
     curves = read_json(tmp_path / method / "curves.json")
-    assert curves["phase"] == [2, 2, 2, 2] and metrics["epochs"] == 4
+    # warm-up 1 + phase-1 cap 3 + fine-tuning 4: a learned run's most, all with the placement
+    assert cfg.fixed_epochs == 8
+    assert curves["phase"] == [2] * 8 and metrics["epochs"] == 8
     assert Placement.load(tmp_path / method / "placement.json").strategy == method
 
 

@@ -44,8 +44,9 @@ def store_path(tmp_path_factory):
 def run(store_path, tmp_path_factory):
     folder = tmp_path_factory.mktemp("run") / "seed0"
     cfg = RunConfig(
-        robot="biped2d", method="random", budget=BUDGET, seed=0, data=str(store_path), epochs=2
-    )
+        robot="biped2d", method="random", budget=BUDGET, seed=0, data=str(store_path), epochs=1,
+        warmup_epochs=0, max_sparsify_epochs=1,
+    )  # fmt: skip
     train_run(cfg, folder)
     return folder
 

@@ -81,7 +81,7 @@ def test_frame_stride_keeps_every_kth_frame_ending_with_the_last(grasp_stores):
 def test_stiffness_regression_run(grasp_stores, tmp_path):
     cfg = RunConfig(
         robot="gripper2d", method="qr", budget=5, seed=0, data=grasp_stores["grasp-stiffness"],
-        task="grasp-stiffness", epochs=3,
+        task="grasp-stiffness", epochs=1, warmup_epochs=1, max_sparsify_epochs=1,
     )  # fmt: skip
     metrics = train_run(cfg, tmp_path / "run")
     pred = np.load(tmp_path / "run" / "predictions.npz")

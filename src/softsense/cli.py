@@ -596,7 +596,11 @@ def _add_experiment(sub) -> None:
         help="proprioception (on --robots), grasp-shape, grasp-stiffness (on gripper2d)",
     )
     p.add_argument(
-        "--epochs", type=int, default=None, help="epochs with a fixed placement (task default)"
+        "--epochs",
+        type=int,
+        default=None,
+        help="fine-tuning epochs once the learned placement is fixed (task default); every "
+        "fixed placement trains warmup + max-sparsify + this many, a learned run's most",
     )
     p.add_argument("--max-sparsify-epochs", type=int, default=None, help="(task default)")
     p.add_argument("--warmup-epochs", type=int, default=10)

@@ -57,9 +57,10 @@ class RunConfig:
         manual: placement JSON file for ``method = "manual"``.
         epochs, max_sparsify_epochs, w_s, batch_size, lr: None = the task's default
             (`TASK_DEFAULTS`).
-        epochs: epochs of training with a fixed placement (every non-learned method; the
-            learned method's fine-tuning after its placement is fixed), so the downstream
-            network trains equally long on every placement.
+        epochs: the learned method's fine-tuning epochs after its placement is fixed
+            (Algorithm 1's phase 2). Every fixed placement (all other methods) trains
+            `fixed_epochs` = warmup + max_sparsify + epochs, the most a learned run can train
+            in all, so no baseline's network trains less than Algorithm 1's.
         warmup_epochs, max_sparsify_epochs, w_s, w_s_growth, logit_lr, estimator:
             Algorithm 1 (see `softsense.placement.CoLearningConfig`). The defaults were chosen
             by an ablation on elephant2d, tau = 5 (docs/results.md): with the paper's
@@ -140,6 +141,16 @@ class RunConfig:
             raise ValueError(
                 f"noise must be >= 0 (a fraction of the channel std), got {self.noise}"
             )
+
+    @property
+    def fixed_epochs(self) -> int:
+        """Epochs a fixed-placement run trains: ``warmup_epochs + max_sparsify_epochs +
+        epochs``, the cap of a learned run's phases 0-2. Why: a learned run's network has
+        trained through phases 0 and 1 before its fine-tuning starts. With only ``epochs``
+        the baselines stopped before converging: on the tactile tasks their best
+        validation epoch came at 70-150 of 250, and with 60 epochs the manual shape
+        placement erred at 0.17 instead of 0.05 (docs/results.md)."""
+        return self.warmup_epochs + self.max_sparsify_epochs + self.epochs
 
     @property
     def problem(self) -> str:

@@ -2,7 +2,8 @@
 
 The placement: Algorithm 1 (``learned``, via `CoLearner`) or a fixed strategy
 (`softsense.placement.baselines`, fitted on the training split only) whose placement then
-trains the same network for ``epochs`` epochs. Every epoch is checkpointed; an interrupted run
+trains the same network for `RunConfig.fixed_epochs` epochs (as many as a learned run may train
+in all). Every epoch is checkpointed; an interrupted run
 resumes at the next epoch and ends with the numbers of an uninterrupted one.
 
 Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
@@ -73,7 +74,7 @@ def train_run(
         logit_lr=cfg.logit_lr,
         warmup_epochs=cfg.warmup_epochs if learned else 0,
         max_sparsify_epochs=cfg.max_sparsify_epochs,
-        finetune_epochs=cfg.epochs,
+        finetune_epochs=cfg.epochs if learned else cfg.fixed_epochs,
         seed=cfg.seed,
         rounding=cfg.rounding,
         greedy_pool=cfg.greedy_pool,

@@ -743,15 +743,16 @@ def _add_control(sub) -> None:
     p.add_argument(
         "--interval",
         type=float,
-        default=0.02,
-        help="control interval in s: the actuation is held this long (default %(default)s; on "
-        "biped2d 20 ms played the imitated gait back best, see docs/results.md)",
+        default=0.03,
+        help="control interval in s: each command sets this long a stretch of actuation "
+        "(default %(default)s; with the line hold 30 ms walked biped2d furthest, see "
+        "docs/results.md)",
     )
     p.add_argument("--lr", type=float, default=0.01, help="Adam learning rate of the MLP")
     p.add_argument(
         "--truncate",
         type=int,
-        default=5,
+        default=4,
         help="backpropagate through at most this many control intervals (0: the whole walk; "
         "the walk is chaotic in the weights, see docs/results.md); default %(default)s",
     )
@@ -766,7 +767,7 @@ def _add_control(sub) -> None:
     p.add_argument(
         "--hold",
         choices=("step", "ramp", "line"),
-        default="step",
+        default="line",
         help="how the actuators follow each command: step (held constant over the interval), "
         "ramp (linear from the last command, reached at the interval's end) or line (the "
         "controller sets each interval's start and end value: a line segment without lag); "

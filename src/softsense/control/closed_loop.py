@@ -3,10 +3,13 @@
 Every ``interval`` simulation steps the strain and strain-rate readings of the tau placed
 sensors (`sensor_readings_torch` on the particles' F and C) go through the frozen encoder of a
 proprioception run (`DeployedObserver`, latent mean, 8-d) to a small MLP that sets the
-actuation of every actuator group (tanh, held for the interval). Nothing else reaches the
-controller: no clock, no positions. The controller's weights are optimised with backtracking
-Adam (the open-loop baseline's search) by differentiating the distance walked through the
-simulator (`torch_bridge.simulate`, one call per interval), the sensors and the frozen encoder.
+actuation of every actuator group for the interval (tanh). Nothing else reaches the
+controller: no clock, no positions. How a command becomes actuation over the interval is the
+``hold`` (`held_actuation`); `softsense control` uses ``"line"``, a line segment from a start
+to an end value, both picked at each control step. The controller's weights are optimised
+with backtracking Adam (the open-loop baseline's search) by differentiating the distance
+walked through the simulator (`torch_bridge.simulate`, one call per interval), the sensors
+and the frozen encoder.
 
 Baselines, with the same number of gradient iterations: the *blind* controller -- the same MLP
 fed a constant input instead of the latent, so its actuation is constant in time -- and the
@@ -163,8 +166,11 @@ def held_actuation(previous: torch.Tensor, command: torch.Tensor, n: int, hold: 
 
     A step hold every 20 ms cost the optimised biped2d open-loop gait 0.4 cm of 23.9, a ramp
     0.15 cm; yet in closed loop the ramp did worse (18.1 vs 23.1 cm after 30 iterations),
-    because the command is only reached one interval later (docs/results.md). The line
-    segments follow the gait without that lag. Raises ValueError for any other ``hold``
+    because the command is only reached one interval later (docs/results.md). Line segments
+    follow the gait without that lag, and closely even at long intervals (the same gait,
+    line-held: 23.83 cm at 20 ms, 23.67 cm at 40 ms; step-held at 40 ms: 16.2 cm); fewer
+    control steps mean fewer chances for a latent error to change the actuation, and from
+    an imitation at 30 ms the closed loop walked 24.5 / 23.7 / 24.5 cm (three fit seeds). Raises ValueError for any other ``hold``
     (before the first interval is simulated, since every rollout calls this first)."""
     if hold == "step":
         return command.expand(n, -1)

@@ -6,7 +6,8 @@
 3. three controllers optimised for the distance walked in ``seconds`` with the same number of
    gradient iterations (the closed-loop ones backpropagate through at most ``truncate``
    control intervals, see `optimise_closed_loop`): the open-loop sinusoid controller; the
-   closed loop (latent -> MLP), started from an imitation of that open-loop gait (`imitate`,
+   closed loop (latent -> MLP, which sets a line segment of actuation per control interval
+   with the default ``hold="line"``), started from an imitation of that open-loop gait (`imitate`,
    fitted on latents with ``imitation_noise`` Gaussian noise so the controller is smooth
    around the gait); and the blind one (constant input -> MLP) from scratch;
 4. ``OUT/control.json`` (distances per iteration, settings), ``OUT/closed_loop.gif`` (the
@@ -39,16 +40,16 @@ def run_control(
     out: str | Path = "control-output",
     seconds: float = 0.5,
     iterations: int = 30,
-    interval_s: float = 0.02,
+    interval_s: float = 0.03,
     lr: float = 0.01,
     data: str | None = None,
     workers: int | None = None,
     seed: int = 0,
     progress: bool = True,
     profile: str = "quick",
-    truncate: int | None = 5,
+    truncate: int | None = 4,
     imitation_noise: float = 0.2,
-    hold: str = "step",
+    hold: str = "line",
 ) -> dict:
     """Run the experiment into ``out``; returns the summary written to ``control.json``."""
     from tqdm import tqdm

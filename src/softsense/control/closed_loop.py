@@ -168,10 +168,11 @@ def held_actuation(previous: torch.Tensor, command: torch.Tensor, n: int, hold: 
     0.15 cm; yet in closed loop the ramp did worse (18.1 vs 23.1 cm after 30 iterations),
     because the command is only reached one interval later (docs/results.md). Line segments
     follow the gait without that lag, and closely even at long intervals (the same gait,
-    line-held: 23.83 cm at 20 ms, 23.67 cm at 40 ms; step-held at 40 ms: 16.2 cm); fewer
-    control steps mean fewer chances for a latent error to change the actuation, and from
-    an imitation at 30 ms the closed loop walked 24.5 / 23.7 / 24.5 cm (three fit seeds). Raises ValueError for any other ``hold``
-    (before the first interval is simulated, since every rollout calls this first)."""
+    line-held: 23.83 / 23.69 / 23.67 cm at 20 / 30 / 40 ms; step-held at 40 ms: 16.2 cm).
+    Fewer control steps mean fewer chances for a latent error to change the actuation: from
+    an imitation at 30 ms the closed loop walked 24.5 / 23.7 / 24.5 cm (three fit seeds).
+    Raises ValueError for any other ``hold`` (before the first interval is simulated, since
+    every rollout calls this first)."""
     if hold == "step":
         return command.expand(n, -1)
     if hold == "line":

@@ -118,6 +118,33 @@ def test_experiment_cli_runs_the_grid_skips_finished_runs_and_reports(tmp_path, 
     assert main(args) == 0  # a second invocation finds every run done
     assert {p: (p / "metrics.json").stat().st_mtime_ns for p in runs} == stamps
     assert (tmp_path / "exp" / "report.html").exists()
+    assert "warning" not in capsys.readouterr().err  # every finished run matches the grid
+
+
+def test_a_grid_warns_of_finished_runs_that_differ_from_it(tmp_path, capsys):
+    """Finished runs are skipped whatever they hold, so the grid names those that differ:
+    other settings, or a fixed placement trained before fixed_epochs (fewer epochs)."""
+    from softsense.experiments.layout import read_json, write_json
+
+    args = [
+        "experiment", "--robots", "biped2d", "--budgets", "3", "--methods", "random", "qr",
+        "--seeds", "1", "--profile", "smoke", "--out", str(tmp_path / "exp"), "--epochs", "1",
+        "--max-sparsify-epochs", "1", "--warmup-epochs", "0", "--workers", "1", "--no-report",
+    ]  # fmt: skip
+    assert main(args) == 0
+    runs = {p.parts[-3]: p for p in finished_runs(tmp_path / "exp")}
+    assert "warning" not in capsys.readouterr().err
+    old = read_json(runs["random"] / "metrics.json")
+    assert old["epochs"] == 2  # 0 + 1 + 1
+    write_json(runs["random"] / "metrics.json", {**old, "epochs": 1})  # as before the rule
+    cfg = read_json(runs["qr"] / "config.json")
+    write_json(runs["qr"] / "config.json", {**cfg, "lr": 0.5})
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "2 finished run(s) differ" in err
+    assert "trained 1 epochs, a fixed placement now trains 2" in err
+    assert "lr: stored 0.5, asked 0.001" in err
+    assert read_json(runs["random"] / "metrics.json")["epochs"] == 1  # kept, not retrained
 
 
 def test_noise_is_fresh_in_training_and_fixed_for_scoring(motion_store, tmp_path):

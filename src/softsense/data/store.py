@@ -56,7 +56,7 @@ def _canonical(obj) -> str:
     return json.dumps(obj, sort_keys=True, default=str)
 
 
-def _differences(want, have, prefix: str = "") -> list[str]:
+def settings_differences(want, have, prefix: str = "") -> list[str]:
     """Where two JSON settings differ: ``"key.sub: stored S, asked A"`` per differing leaf."""
     if isinstance(want, dict) and isinstance(have, dict):
         out = []
@@ -65,7 +65,7 @@ def _differences(want, have, prefix: str = "") -> list[str]:
             if k not in have or k not in want:
                 out.append(f"{name}: {'not stored' if k not in have else 'stored but not asked'}")
             else:
-                out += _differences(want[k], have[k], name + ".")
+                out += settings_differences(want[k], have[k], name + ".")
         return out
     return [] if want == have else [f"{prefix.rstrip('.')}: stored {have}, asked {want}"]
 
@@ -129,7 +129,9 @@ class DatasetStore:
             }
             if want != have:
                 diff = [k for k in want if want[k] != have[k]]
-                detail = _differences(json.loads(want["settings"]), json.loads(have["settings"]))
+                detail = settings_differences(
+                    json.loads(want["settings"]), json.loads(have["settings"])
+                )
                 raise DatasetError(
                     f"{path} already holds a dataset made with different {', '.join(diff)}"
                     + (f" ({'; '.join(detail)})" if "settings" in diff else "")

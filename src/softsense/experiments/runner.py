@@ -12,9 +12,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ..data.store import settings_differences
 from ..parallel import pool_results, ray_results
 from .config import METHODS, GridConfig, RunConfig
-from .layout import is_done, run_dir, write_json
+from .layout import is_done, read_json, run_dir, write_json
 
 
 def dataset_path(grid: GridConfig, problem: str) -> Path:
@@ -125,6 +126,42 @@ def _train(cfg_dict: dict, folder: str) -> dict:
     return train_run(RunConfig(**cfg_dict), folder)
 
 
+def stale_reason(cfg: RunConfig, folder: Path) -> str | None:
+    """Why the finished run in ``folder`` is not what ``cfg`` asks for, or None if it is:
+    its stored settings differ (named leaf by leaf), or it is a fixed placement that trained
+    another number of epochs than `RunConfig.fixed_epochs` (a folder written before that
+    rule, when fixed placements trained only ``epochs``)."""
+    try:
+        stored = read_json(folder / "config.json")
+        trained = read_json(folder / "metrics.json").get("epochs")
+    except (OSError, ValueError) as err:
+        return f"unreadable ({err})"
+    differences = settings_differences(asdict(cfg), stored)
+    if differences:
+        return "; ".join(differences)
+    if cfg.method != "learned" and trained is not None and trained != cfg.fixed_epochs:
+        return f"trained {trained} epochs, a fixed placement now trains {cfg.fixed_epochs}"
+    return None
+
+
+def _warn_stale(runs: list[RunConfig], folders: list[Path], out: str) -> None:
+    """Tell on stderr which finished runs the grid keeps although they differ from it."""
+    reasons = ((f, stale_reason(cfg, f)) for cfg, f in zip(runs, folders) if is_done(f))
+    stale = [(f, why) for f, why in reasons if why]
+    if not stale:
+        return
+    lines = [f"  {Path(f).relative_to(out)}: {why}" for f, why in stale[:5]]
+    more = [f"  ... and {len(stale) - 5} more"] if len(stale) > 5 else []
+    print(
+        f"warning: {len(stale)} finished run(s) differ from this grid's settings and are kept "
+        "as they are; delete a run's folder to train it again:",
+        *lines,
+        *more,
+        sep="\n",
+        file=sys.stderr,
+    )
+
+
 def run_grid(
     grid: GridConfig,
     workers: int | None = None,
@@ -138,6 +175,7 @@ def run_grid(
     runs = plan_runs(grid)
     folders = [folder_of(grid, cfg) for cfg in runs]
     todo = {str(f): (asdict(cfg), str(f)) for cfg, f in zip(runs, folders) if not is_done(f)}
+    _warn_stale(runs, folders, grid.out)
     bar = tqdm(
         total=len(runs),
         initial=len(runs) - len(todo),

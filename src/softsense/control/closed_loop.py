@@ -89,7 +89,6 @@ def closed_loop_rollout(
     latents, acts = [], []
     carry = torch.zeros_like(x)
     previous = torch.zeros(model.num_groups, dtype=torch.float64)
-    command_size(model.num_groups, hold)  # an unknown hold fails before any simulation
     for k, start in enumerate(range(0, steps, interval)):
         n = min(interval, steps - start)
         if truncate and k > 0 and k % truncate == 0:

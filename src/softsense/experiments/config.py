@@ -148,7 +148,7 @@ class RunConfig:
         epochs``, the cap of a learned run's phases 0-2. Why: a learned run's network has
         trained through phases 0 and 1 before its fine-tuning starts. With only ``epochs``
         the baselines stopped before converging: on the tactile tasks their best
-        validation epoch came at 70-150 of 250, and with 60 epochs the manual shape
+        validation epoch came at 22-148 of 250, and with 60 epochs the manual shape
         placement erred at 0.17 instead of 0.05 (docs/results.md)."""
         return self.warmup_epochs + self.max_sparsify_epochs + self.epochs
 

@@ -3,8 +3,8 @@
 The placement: Algorithm 1 (``learned``, via `CoLearner`) or a fixed strategy
 (`softsense.placement.baselines`, fitted on the training split only) whose placement then
 trains the same network for `RunConfig.fixed_epochs` epochs (as many as a learned run may train
-in all). Every epoch is checkpointed; an interrupted run
-resumes at the next epoch and ends with the numbers of an uninterrupted one.
+in all). Every epoch is checkpointed; an interrupted run resumes at the next epoch and ends
+with the numbers of an uninterrupted one.
 
 Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
 epoch. For the learned method, the scores -- best validation epoch, minimum test error -- only

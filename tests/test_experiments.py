@@ -13,6 +13,7 @@ from softsense.cli import main
 from softsense.data import generate
 from softsense.experiments import GridConfig, RunConfig, plan_runs
 from softsense.experiments.layout import FILES, finished_runs, read_json
+from softsense.experiments.tasks import make_task
 from softsense.experiments.train import train_run
 from softsense.placement import Placement
 
@@ -64,6 +65,25 @@ def test_interrupted_run_resumes_to_the_numbers_of_an_uninterrupted_one(motion_s
     assert read_json(tmp_path / "part" / "curves.json") == read_json(
         tmp_path / "whole" / "curves.json"
     )
+    whole_net, part_net = (torch.load(tmp_path / r / "model.pt") for r in ("whole", "part"))
+    for name, value in whole_net.items():  # the same best-validation network is kept
+        torch.testing.assert_close(part_net[name], value, rtol=0, atol=0)
+
+
+def test_a_run_keeps_the_network_of_its_best_validation_epoch(motion_store, tmp_path):
+    # 14 epochs of one fixed placement at a high learning rate: the validation error
+    # fluctuates and its best epoch (measured: 11) is not the last
+    cfg = _cfg(motion_store, "random", epochs=10, lr=1e-2)
+    metrics = train_run(cfg, tmp_path / "run")
+    assert metrics["model_epoch"] == metrics["best_epoch"] < metrics["epochs"] - 1
+    task = make_task(cfg.task)
+    data = task.load(cfg)
+    model = task.build(cfg, data, 0.0)
+    model.load_state_dict(torch.load(tmp_path / "run" / "model.pt", weights_only=True))
+    model.select.fix(model.select.fixed_mask.clone())
+    saved = task.error(model, data.points["test"], data.targets["test"])
+    assert saved == pytest.approx(metrics["test_error_at_best_val"], rel=1e-5)
+    assert saved != pytest.approx(metrics["final_test_error"], rel=1e-5)
 
 
 @pytest.mark.parametrize("method", ["random", "qr", "variance", "farthest_point"])

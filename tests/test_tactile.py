@@ -55,8 +55,9 @@ def test_shape_classification_run(grasp_stores, tmp_path, method):
     test_size = confusion.sum()
     assert confusion.shape == (4, 4) and test_size >= 1
     errors = test_size - np.trace(confusion)
-    # The reported error rate of the final network equals its confusion matrix.
-    assert metrics["final_test_error"] == pytest.approx(errors / test_size)
+    # The confusion matrix is the kept (best-validation) network's: its headline error rate.
+    assert metrics["model_epoch"] == metrics["best_epoch"]
+    assert metrics["test_error_at_best_val"] == pytest.approx(errors / test_size)
     pred = np.load(tmp_path / "run" / "predictions.npz")
     assert len(pred["truth"]) == test_size
     assert read_json(tmp_path / "run" / "model.json")["outputs"] == 4

@@ -15,7 +15,8 @@ folders alone (no model needs to be reloaded) and a finished run is never redone
                            latents scaled by ``values`` (steps,); ``velocities`` likewise
                            (m/s, relative to the centre of mass); ``rest`` (N_t, d)
 ``metrics.json``           see `METRIC_KEYS`
-``model.pt``, ``model.json``  the trained network's state dict and its constructor arguments
+``model.pt``, ``model.json``  the network of the best-validation epoch (state dict) and its
+                           constructor arguments
 ``normalization.npz``      ``reading_mean``/``reading_std`` (2 d,), ``target_mean``/
                            ``target_std`` (2 d,), ``rest_scaled`` (N, d): what turns raw
                            readings into the network's input and its output into m and m/s
@@ -42,6 +43,8 @@ METRIC_KEYS = {
     "best_epoch": "epoch (0-based) of the lowest validation error",
     "train_error": "training error at the best-validation epoch",
     "final_test_error": "test error after the last epoch",
+    "model_epoch": "epoch of the network in model.pt (the best-validation one) that the "
+    "task's pictures, predictions and contributions use",
     "test_position_rmse_mm": "RMS position error (mm) on the test split at the best epoch",
     "contributions": "(tau,) test error with sensor k of the placement switched off",
     "epochs": "number of epochs trained",

@@ -9,6 +9,12 @@ with the numbers of an uninterrupted one.
 Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
 epoch. For the learned method, the scores -- best validation epoch, minimum test error -- only
 count epochs after the placement is fixed: before that the network reads more than tau sensors.
+
+The network a run keeps (``model.pt``, and everything computed from it: the task's pictures
+and predictions, the sensor contributions, an export) is the one of the best-validation epoch,
+the epoch whose test error is the headline ``test_error_at_best_val`` -- early stopping on the
+validation split. The last epoch's network is kept only as ``final_test_error``: a fixed
+placement trains as long as a learned run may, often long past its best epoch.
 """
 
 from __future__ import annotations
@@ -88,10 +94,11 @@ def train_run(
     ckpt = folder / "checkpoint.pt"
     start = time.perf_counter()
     elapsed = 0.0
+    best: dict | None = None  # {"epoch", "val", "model"} of the best-validation scored epoch
     if ckpt.exists():
         state = torch.load(ckpt, weights_only=False)
         learner.load_state_dict(state["learner"])
-        curves, elapsed = state["curves"], state["elapsed"]
+        curves, elapsed, best = state["curves"], state["elapsed"], state.get("best")
     x_train, y_train = data.points["train"], data.targets["train"]
     bar = None
     if progress:
@@ -118,10 +125,12 @@ def train_run(
                 task.error(model, data.points[split], data.targets[split])
             )
         torch.set_rng_state(rng)
+        best = _better(best, curves, model)
         state = {
             "learner": learner.state_dict(),
             "curves": curves,
             "elapsed": elapsed + time.perf_counter() - start,
+            "best": best,
         }
         torch.save(state, ckpt.with_suffix(".tmp"))
         ckpt.with_suffix(".tmp").replace(ckpt)
@@ -136,7 +145,20 @@ def train_run(
     if bar is not None:
         bar.close()
     wall = elapsed + time.perf_counter() - start
-    return _finish(cfg, folder, task, model, learner, data, curves, wall)
+    return _finish(cfg, folder, task, model, learner, data, curves, wall, best)
+
+
+def _better(best: dict | None, curves: dict, model: torch.nn.Module) -> dict | None:
+    """``best`` updated with the epoch just logged in ``curves``: kept if it is scored (trained
+    with the final placement, phase 2) and its validation error is strictly lower -- the first
+    minimum, as `numpy.argmin` picks it in `_finish`. The state dict is copied, not referenced,
+    since training goes on updating the model in place."""
+    epoch = len(curves["phase"]) - 1
+    val = curves["val_error"][epoch]
+    if curves["phase"][epoch] != 2 or (best is not None and val >= best["val"]):
+        return best
+    weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    return {"epoch": epoch, "val": val, "model": weights}
 
 
 def _training_score(task, model, data: TaskData):
@@ -171,7 +193,7 @@ def _noisy_eval_splits(data: TaskData, cfg: RunConfig) -> None:
         data.points[split] = _noisy(data.points[split], cfg, gen)
 
 
-def _finish(cfg, folder, task, model, learner, data, curves, wall) -> dict:
+def _finish(cfg, folder, task, model, learner, data, curves, wall, kept) -> dict:
     placement = learner.placement(cfg.robot, cfg.method)
     placement.rest_positions = data.rest[placement.indices].round(6).tolist()
     if cfg.method != "learned":
@@ -193,7 +215,13 @@ def _finish(cfg, folder, task, model, learner, data, curves, wall) -> dict:
         "epochs": len(phase),
         "wall_s": float(wall),
     }
-    # The last epoch's network is the one saved; the task metrics and pictures use it.
+    # From here on the run is its best-validation network (see the module docstring). A run
+    # resumed from a checkpoint older than this rule may lack it: then the last one stays.
+    if kept is not None and kept["epoch"] == best:
+        model.load_state_dict(kept["model"])
+        metrics["model_epoch"] = best
+    else:
+        metrics["model_epoch"] = len(phase) - 1
     metrics.update(task.finish(model, data, folder))
     metrics["contributions"] = contributions(task, model, data, placement.indices)
     if cfg.method == "learned":

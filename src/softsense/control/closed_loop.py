@@ -143,12 +143,17 @@ class SensorReader:
 HOLDS = ("step", "ramp", "line")
 
 
+def check_hold(hold: str) -> None:
+    """Raises ValueError unless ``hold`` is one of `HOLDS`."""
+    if hold not in HOLDS:
+        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
+
+
 def command_size(groups: int, hold: str) -> int:
     """How many numbers the controller gives per control step for ``groups`` actuator groups:
     G for the ``"step"`` and ``"ramp"`` holds, 2 G (start and end values) for ``"line"``.
     Raises ValueError for an unknown ``hold``."""
-    if hold not in HOLDS:
-        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
+    check_hold(hold)
     return 2 * groups if hold == "line" else groups
 
 
@@ -172,14 +177,13 @@ def held_actuation(previous: torch.Tensor, command: torch.Tensor, n: int, hold: 
     an imitation at 30 ms the closed loop walked 24.5 / 23.7 / 24.5 cm (three fit seeds).
     Raises ValueError for any other ``hold`` (before the first interval is simulated, since
     every rollout calls this first)."""
+    check_hold(hold)
     if hold == "step":
         return command.expand(n, -1)
     if hold == "line":
         groups = len(command) // 2
         fraction = torch.arange(n, dtype=command.dtype) / max(n - 1, 1)
         return command[:groups] + (command[groups:] - command[:groups]) * fraction[:, None]
-    if hold != "ramp":
-        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     fraction = torch.arange(1, n + 1, dtype=command.dtype) / n
     return previous + (command - previous) * fraction[:, None]
 

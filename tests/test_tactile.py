@@ -64,7 +64,11 @@ def test_shape_classification_run(grasp_stores, tmp_path, method):
 
 
 def test_frame_stride_keeps_every_kth_frame_ending_with_the_last(grasp_stores):
-    base = dict(robot="gripper2d", method="random", budget=5, seed=0, task="grasp-shape")
+    # per-channel scaling: its statistics do not depend on the frames kept
+    base = dict(
+        robot="gripper2d", method="random", budget=5, seed=0, task="grasp-shape",
+        reading_scale="channel",
+    )  # fmt: skip
     cfg = RunConfig(**base, data=grasp_stores["grasp-shape"])
     full = make_task(cfg.task).load(cfg)
     strided = make_task(cfg.task).load(RunConfig(**base, data=cfg.data, frame_stride=3))
@@ -77,6 +81,42 @@ def test_frame_stride_keeps_every_kth_frame_ending_with_the_last(grasp_stores):
     assert strided.readings_train.shape[0] == len(kept) * len(strided.points["train"])
     with pytest.raises(ValueError, match="tactile"):
         RunConfig(robot="arm2d", method="random", budget=5, seed=0, data="x", frame_stride=2)
+
+
+def test_per_sensor_scaling_standardises_each_candidate_with_training_statistics(grasp_stores):
+    base = dict(robot="gripper2d", method="random", budget=5, seed=0, task="grasp-stiffness")
+    cfg = RunConfig(**base, data=grasp_stores["grasp-stiffness"])
+    assert cfg.reading_scale == "sensor"  # the tactile tasks' default
+    by_sensor = make_task(cfg.task).load(cfg)
+    by_channel = make_task(cfg.task).load(RunConfig(**base, data=cfg.data, reading_scale="channel"))
+    c = 4  # strain and strain rate, 2D
+    train = by_sensor.points["train"][..., :c]
+    torch.testing.assert_close(
+        train.mean(dim=(0, 1)), torch.zeros(train.shape[2:]), atol=1e-5, rtol=0
+    )
+    std = train.std(dim=(0, 1))
+    live = by_channel.points["train"][..., :c].std(dim=(0, 1)) > 1e-5  # channels that change
+    torch.testing.assert_close(std[live], torch.ones_like(std[live]), atol=1e-4, rtol=0)
+    # val and test: the same affine map as train (training statistics), not their own
+    raw = {k: by_channel.points[k][..., :c] for k in ("train", "test")}
+    mean, scale = raw["train"].mean(dim=(0, 1)), raw["train"].std(dim=(0, 1)).clamp_min(1e-6)
+    torch.testing.assert_close(
+        by_sensor.points["test"][..., :c], (raw["test"] - mean) / scale, atol=1e-4, rtol=1e-4
+    )
+    torch.testing.assert_close(
+        by_sensor.points["test"][..., c:], by_channel.points["test"][..., c:]
+    )
+    # placement strategies still see per-channel readings, where the sensors' sizes differ
+    np.testing.assert_array_equal(by_sensor.readings_train, by_channel.readings_train)
+    with pytest.raises(ValueError, match="tactile"):
+        RunConfig(
+            robot="arm2d", method="random", budget=5, seed=0, data="x", reading_scale="sensor"
+        )
+    with pytest.raises(ValueError, match="reading_scale must be one of"):
+        RunConfig(**base, data=cfg.data, reading_scale="global")
+    assert RunConfig(robot="arm2d", method="random", budget=5, seed=0, data="x").reading_scale == (
+        "channel"
+    )
 
 
 def test_stiffness_regression_run(grasp_stores, tmp_path):

@@ -629,6 +629,14 @@ def _add_experiment(sub) -> None:
         help="tactile tasks: the LSTM reads every k-th frame of a grasp, the last included "
         "(default %(default)s: all; a learned run's phase 1 costs k times less)",
     )
+    p.add_argument(
+        "--reading-scale",
+        default=None,
+        choices=["channel", "sensor"],
+        help="standardise the readings per channel over all sensors, or each sensor on its "
+        "own (task default: channel for proprioception, sensor for the tactile tasks; "
+        "sensor is tactile-only)",
+    )
     p.add_argument("--no-report", action="store_true", help="skip writing the report")
     p.set_defaults(func=cmd_experiment)
     r = sub.add_parser(
@@ -664,6 +672,7 @@ def cmd_experiment(args) -> int:
             "noise": args.noise,
             "rounding": args.rounding,
             "frame_stride": args.frame_stride,
+            "reading_scale": args.reading_scale,
         },
     )
     run_grid(grid, workers=args.workers, ray=args.ray)

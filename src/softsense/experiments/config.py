@@ -11,10 +11,14 @@ from dataclasses import dataclass, field
 #: Every placement method an experiment can compare (``learned`` is Algorithm 1).
 METHODS = ("learned", "random", "qr", "variance", "farthest_point", "manual", "full")
 
+#: How the network's input readings are standardised (`RunConfig.reading_scale`).
+READING_SCALES = ("channel", "sensor")
+
 #: Per-task defaults of the `RunConfig` fields left as None. Proprioception: chosen by the
 #: elephant2d ablation (docs/results.md); tactile: the paper's Adam 5e-4, minibatch 8,
 #: w_s = 0.01 (Section V-A), with fewer epochs than proprioception because one tactile
-#: sample is a whole 50-frame grasp.
+#: sample is a whole 50-frame grasp, and each sensor standardised on its own (halved the
+#: learned shape error, docs/results.md).
 TASK_DEFAULTS = {
     "proprioception": {
         "epochs": 150,
@@ -22,6 +26,7 @@ TASK_DEFAULTS = {
         "w_s": 1.0,
         "batch_size": 16,
         "lr": 1e-3,
+        "reading_scale": "channel",
     },
     "grasp-shape": {
         "epochs": 60,
@@ -29,6 +34,7 @@ TASK_DEFAULTS = {
         "w_s": 0.01,
         "batch_size": 8,
         "lr": 5e-4,
+        "reading_scale": "sensor",
     },
     "grasp-stiffness": {
         "epochs": 60,
@@ -36,6 +42,7 @@ TASK_DEFAULTS = {
         "w_s": 0.01,
         "batch_size": 8,
         "lr": 5e-4,
+        "reading_scale": "sensor",
     },
 }
 
@@ -55,8 +62,8 @@ class RunConfig:
             proprioception, grasp-shape / grasp-stiffness for the tactile tasks.
         task: ``proprioception``, ``grasp-shape`` or ``grasp-stiffness`` (`tasks`).
         manual: placement JSON file for ``method = "manual"``.
-        epochs, max_sparsify_epochs, w_s, batch_size, lr: None = the task's default
-            (`TASK_DEFAULTS`).
+        epochs, max_sparsify_epochs, w_s, batch_size, lr, reading_scale: None = the task's
+            default (`TASK_DEFAULTS`).
         epochs: the learned method's fine-tuning epochs after its placement is fixed
             (Algorithm 1's phase 2). Every fixed placement (all other methods) trains
             `fixed_epochs` = warmup + max_sparsify + epochs, the most a learned run can train
@@ -84,9 +91,20 @@ class RunConfig:
         w_r: weight of the VAE's KL term (paper: 1e-4).
         latent: VAE latent size (paper: 8).
         split_seed: seed of the split of trajectories into train/val/test (70/15/15).
+        reading_scale: how the readings the network reads are standardised, with statistics of
+            the training split: ``"channel"`` -- each channel (strain or strain rate along
+            each axis) by its mean and std over every candidate, so a sensor where the body
+            deforms more reads larger values; ``"sensor"`` -- each candidate's channels by
+            that candidate's own mean and std over the training grasps and frames, as when
+            every physical sensor is calibrated on its own (tactile tasks only; their
+            default). Why: on the grasp data, per-channel scaling let the sensors on the
+            fingers' outer faces, which bend the most, dominate both the pooled feature and
+            Algorithm 1's selection; scaling each sensor alone halved the learned shape
+            error at tau = 5 (0.061 -> 0.028, docs/results.md). The placement strategies
+            (QR, variance) still see the per-channel readings, where sizes differ.
         noise: standard deviation of Gaussian read noise added to every strain and strain-rate
             reading, as a fraction of the channel's standard deviation (paper, Table IV:
-            0.01). Training minibatches get fresh noise every step; the validation and test
+            0.01; with ``reading_scale = "sensor"``, of each sensor's own std). Training minibatches get fresh noise every step; the validation and test
             noise is drawn once per run (seeded), so every epoch is scored on the same
             readings.
     """
@@ -115,6 +133,7 @@ class RunConfig:
     rounding: str = "greedy"
     greedy_pool: int = 0
     frame_stride: int = 1
+    reading_scale: str | None = None
 
     def __post_init__(self) -> None:
         if self.task not in TASK_DEFAULTS:
@@ -136,6 +155,15 @@ class RunConfig:
             raise ValueError(
                 "frame_stride subsamples the frames of a grasp; it applies to the tactile "
                 "tasks (grasp-shape, grasp-stiffness), not to proprioception"
+            )
+        if self.reading_scale not in READING_SCALES:
+            raise ValueError(
+                f"reading_scale must be one of {READING_SCALES}, got {self.reading_scale!r}"
+            )
+        if self.reading_scale == "sensor" and self.task == "proprioception":
+            raise ValueError(
+                "reading_scale='sensor' is implemented for the tactile tasks (grasp-shape, "
+                "grasp-stiffness) only; proprioception scales readings per channel"
             )
         if self.noise < 0:
             raise ValueError(

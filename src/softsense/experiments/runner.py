@@ -67,6 +67,8 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
         settings = dict(grid.run)
         if task == "proprioception":  # frame_stride subsamples grasps: tactile tasks only
             settings.pop("frame_stride", None)
+            if settings.get("reading_scale") == "sensor":  # tactile-only, tactile default
+                settings.pop("reading_scale")
         candidates = _candidates(task, grid.profile)
         data = str(dataset_path(grid, problem))
         for method in order:

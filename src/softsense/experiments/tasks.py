@@ -84,6 +84,17 @@ def _every_kth_frame(sequences: torch.Tensor, stride: int) -> torch.Tensor:
     return sequences[:, torch.arange((frames - 1) % stride, frames, stride)]
 
 
+def per_sensor_scaled(sequences: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``RunConfig.reading_scale = "sensor"``: every split's (S, T, N, c) readings with each
+    candidate's channels standardised by that candidate's mean and std over the *training*
+    split's grasps and frames (``sequences["train"]``); a candidate whose channel never
+    changes keeps std 1e-6 rather than dividing by zero."""
+    train = sequences["train"]
+    mean = train.mean(dim=(0, 1), keepdim=True)
+    std = train.std(dim=(0, 1), keepdim=True).clamp_min(1e-6)
+    return {k: (v - mean) / std for k, v in sequences.items()}
+
+
 def _batched(fn, x: torch.Tensor, batch: int) -> torch.Tensor:
     return torch.cat([fn(x[i : i + batch]) for i in range(0, len(x), batch)])
 
@@ -211,7 +222,9 @@ class TactileTask:
             targets = {k: (v - mean) / std for k, v in targets.items()}
             info = {"label_mean": mean, "label_std": std}
         frames = {k: _every_kth_frame(ds.readings, cfg.frame_stride) for k, ds in splits.items()}
-        readings = frames["train"].numpy()
+        readings = frames["train"].numpy()  # per-channel scaled: what placement strategies see
+        if cfg.reading_scale == "sensor":
+            frames = per_sensor_scaled(frames)
         return TaskData(
             {k: _with_rest(r, scaled) for k, r in frames.items()},
             targets,

@@ -17,8 +17,8 @@ READING_SCALES = ("channel", "sensor")
 #: Per-task defaults of the `RunConfig` fields left as None. Proprioception: chosen by the
 #: elephant2d ablation (docs/results.md); tactile: the paper's Adam 5e-4, minibatch 8,
 #: w_s = 0.01 (Section V-A), with fewer epochs than proprioception because one tactile
-#: sample is a whole 50-frame grasp, and each sensor standardised on its own (halved the
-#: learned shape error, docs/results.md).
+#: sample is a whole 50-frame grasp, and each sensor standardised on its own (learned
+#: shape error 0.061 -> 0.036, docs/results.md).
 TASK_DEFAULTS = {
     "proprioception": {
         "epochs": 150,
@@ -97,11 +97,13 @@ class RunConfig:
             deforms more reads larger values; ``"sensor"`` -- each candidate's channels by
             that candidate's own mean and std over the training grasps and frames, as when
             every physical sensor is calibrated on its own (tactile tasks only; their
-            default). Why: on the grasp data, per-channel scaling let the sensors on the
-            fingers' outer faces, which bend the most, dominate both the pooled feature and
-            Algorithm 1's selection; scaling each sensor alone halved the learned shape
-            error at tau = 5 (0.061 -> 0.028, docs/results.md). The placement strategies
-            (QR, variance) still see the per-channel readings, where sizes differ.
+            default). Measured on the grasp-shape data at tau = 5 (5 seeds, docs/results.md):
+            the learned error falls from 0.061 to 0.036 and random's from 0.222 to 0.189,
+            while the hand-made placement on the fingers' inner faces gets worse (0.053 ->
+            0.093). Algorithm 1 still picks sensors on the outer faces, so the gain is in how
+            well the network reads them. The statistics are those of the frames the network
+            reads (after ``frame_stride``). The placement strategies (QR, variance) still see
+            the per-channel readings, where the sensors' sizes differ.
         noise: standard deviation of Gaussian read noise added to every strain and strain-rate
             reading, as a fraction of the channel's standard deviation (paper, Table IV:
             0.01; with ``reading_scale = "sensor"``, of each sensor's own std). Training minibatches get fresh noise every step; the validation and test

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -139,6 +139,26 @@ def test_experiment_cli_runs_the_grid_skips_finished_runs_and_reports(tmp_path, 
     assert {p: (p / "metrics.json").stat().st_mtime_ns for p in runs} == stamps
     assert (tmp_path / "exp" / "report.html").exists()
     assert "warning" not in capsys.readouterr().err  # every finished run matches the grid
+
+
+def test_a_run_finished_after_the_grid_was_planned_is_not_trained_again(
+    motion_store, tmp_path, monkeypatch
+):
+    from softsense.experiments import runner, train
+
+    cfg = _cfg(motion_store, "random")
+    folder = tmp_path / "run"
+    metrics = train_run(cfg, folder)  # e.g. by another process, while the grid waited
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished run was trained again")
+
+    monkeypatch.setattr(train, "train_run", no_training)
+    assert runner._train(asdict(cfg), str(folder)) == read_json(folder / "metrics.json")
+    assert read_json(folder / "metrics.json") == json.loads(json.dumps(metrics))
+    (folder / "done").unlink()  # not finished: it trains
+    with pytest.raises(AssertionError, match="trained again"):
+        runner._train(asdict(cfg), str(folder))
 
 
 def test_a_grid_warns_of_finished_runs_that_differ_from_it(tmp_path, capsys):

@@ -123,8 +123,13 @@ def ensure_datasets(grid: GridConfig, workers: int | None, ray: str | None, prog
 
 
 def _train(cfg_dict: dict, folder: str) -> dict:
+    """Train one run of a grid -- unless it was finished since the grid was planned (by
+    another grid or script writing the same folder), whose metrics are then returned: a
+    grid's plan can be hours old when a run's turn comes."""
     from .train import train_run
 
+    if is_done(Path(folder)):
+        return read_json(Path(folder) / "metrics.json")
     return train_run(RunConfig(**cfg_dict), folder)
 
 

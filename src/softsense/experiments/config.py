@@ -18,7 +18,7 @@ READING_SCALES = ("channel", "sensor")
 #: elephant2d ablation (docs/results.md); tactile: the paper's Adam 5e-4, minibatch 8,
 #: w_s = 0.01 (Section V-A), with fewer epochs than proprioception because one tactile
 #: sample is a whole 50-frame grasp, and each sensor standardised on its own (learned
-#: shape error 0.061 -> 0.036, docs/results.md).
+#: error at tau = 5: shape 0.061 -> 0.036, stiffness 0.048 -> 0.023; docs/results.md).
 TASK_DEFAULTS = {
     "proprioception": {
         "epochs": 150,
@@ -97,11 +97,11 @@ class RunConfig:
             deforms more reads larger values; ``"sensor"`` -- each candidate's channels by
             that candidate's own mean and std over the training grasps and frames, as when
             every physical sensor is calibrated on its own (tactile tasks only; their
-            default). Measured on the grasp-shape data at tau = 5 (5 seeds, docs/results.md):
-            the learned error falls from 0.061 to 0.036 and random's from 0.222 to 0.189,
-            while the hand-made placement on the fingers' inner faces gets worse (0.053 ->
-            0.093). Algorithm 1 still picks sensors on the outer faces, so the gain is in how
-            well the network reads them. The statistics are those of the frames the network
+            default). Measured at tau = 5 on the paper grasp profile (docs/results.md): shape
+            error, learned 0.061 -> 0.036, random 0.222 -> 0.189, the hand-made placement on
+            the fingers' inner faces 0.053 -> 0.083 (worse); stiffness MSE, learned 0.048 ->
+            0.023, random 0.076 -> 0.056. Algorithm 1 still picks sensors on or near the
+            outer faces, so the gain is in how well the network reads them. The statistics are those of the frames the network
             reads (after ``frame_stride``). The placement strategies (QR, variance) still see
             the per-channel readings, where the sensors' sizes differ.
         noise: standard deviation of Gaussian read noise added to every strain and strain-rate

@@ -101,14 +101,15 @@ class RunConfig:
             error, learned 0.061 -> 0.036, random 0.222 -> 0.189, the hand-made placement on
             the fingers' inner faces 0.053 -> 0.083 (worse); stiffness MSE, learned 0.048 ->
             0.023, random 0.076 -> 0.056. Algorithm 1 still picks sensors on or near the
-            outer faces, so the gain is in how well the network reads them. The statistics are those of the frames the network
-            reads (after ``frame_stride``). The placement strategies (QR, variance) still see
-            the per-channel readings, where the sensors' sizes differ.
+            outer faces, so the gain is in how well the network reads them. The statistics
+            are those of the frames the network reads (after ``frame_stride``). The
+            placement strategies (QR, variance) still see the per-channel readings, where
+            the sensors' sizes differ.
         noise: standard deviation of Gaussian read noise added to every strain and strain-rate
             reading, as a fraction of the channel's standard deviation (paper, Table IV:
-            0.01; with ``reading_scale = "sensor"``, of each sensor's own std). Training minibatches get fresh noise every step; the validation and test
-            noise is drawn once per run (seeded), so every epoch is scored on the same
-            readings.
+            0.01; with ``reading_scale = "sensor"``, of each sensor's own std). Training
+            minibatches get fresh noise every step; the validation and test noise is drawn
+            once per run (seeded), so every epoch is scored on the same readings.
     """
 
     robot: str

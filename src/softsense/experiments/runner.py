@@ -151,9 +151,10 @@ def stale_reason(cfg: RunConfig, folder: Path) -> str | None:
     return None
 
 
-def _warn_stale(runs: list[RunConfig], folders: list[Path], out: str) -> None:
-    """Tell on stderr which finished runs the grid keeps although they differ from it."""
-    reasons = ((f, stale_reason(cfg, f)) for cfg, f in zip(runs, folders) if is_done(f))
+def _warn_stale(finished: list[tuple[RunConfig, Path]], out: str) -> None:
+    """Tell on stderr which ``finished`` (config, folder) runs the grid keeps although they
+    differ from it."""
+    reasons = ((f, stale_reason(cfg, f)) for cfg, f in finished)
     stale = [(f, why) for f, why in reasons if why]
     if not stale:
         return
@@ -182,7 +183,7 @@ def run_grid(
     runs = plan_runs(grid)
     folders = [folder_of(grid, cfg) for cfg in runs]
     todo = {str(f): (asdict(cfg), str(f)) for cfg, f in zip(runs, folders) if not is_done(f)}
-    _warn_stale(runs, folders, grid.out)
+    _warn_stale([(cfg, f) for cfg, f in zip(runs, folders) if str(f) not in todo], grid.out)
     bar = tqdm(
         total=len(runs),
         initial=len(runs) - len(todo),

@@ -49,9 +49,12 @@ def test_bench_sim_json(capsys):
     assert r["forward_pps"] > 0 and r["backward_pps"] > 0
 
 
-def test_bad_input_gives_clean_error(capsys):
-    assert main(["demo", "--out", "/tmp/x", "--res", "4"]) == 2
-    assert "res (grid nodes per axis) must be >= 8" in capsys.readouterr().err
+def test_bad_input_gives_clean_error(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "x"), "--res", "4"]) == 2
+    err = capsys.readouterr().err
+    assert "argument --res: expected an integer in [8, 1024], got '4'" in err
+    assert "softsense demo --help" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "x").exists()
 
 
 def test_robots_lists_the_library(capsys):

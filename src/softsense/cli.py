@@ -19,8 +19,35 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
+
+from .cli_args import (
+    METHOD_NAMES,
+    ROBOT_NAMES,
+    VERBOSE_ENV,
+    Parser,
+    check_out_dir,
+    check_out_file,
+    float_in,
+    int_in,
+    one_line,
+    stdout_broken,
+)
+
+# Ranges of the command-line numbers (checked while parsing, before any work starts).
+MAX_RES = 1024  # grid nodes per axis of `demo` (memory and time grow as res^2 and res^3)
+MAX_STEPS = 10_000_000  # simulation steps of one command
+MAX_SECONDS = 600.0  # simulated seconds of one rollout
+MAX_FPS = 1000  # video frames per simulated second
+MAX_IMAGE = 4096  # picture / video edge in pixels
+MAX_COUNT = 1_000_000  # candidates, budgets, seeds, epochs, iterations, ...
+MAX_WORKERS = 1024
+NONNEG = int_in(0, MAX_COUNT)
+POSITIVE = int_in(1, MAX_COUNT)
+SEED = int_in(0, 2**32 - 1)
+WORKERS = int_in(1, MAX_WORKERS)
 
 
 def _add_demo(sub) -> None:
@@ -31,9 +58,21 @@ def _add_demo(sub) -> None:
         "by default) and write OUT/demo.gif and OUT/summary.json.",
     )
     p.add_argument("--out", default="demo-output", help="output folder (default: %(default)s)")
-    p.add_argument("--seconds", type=float, default=2.0, help="simulated time in s")
-    p.add_argument("--res", type=int, default=128, help="grid nodes per axis")
-    p.add_argument("--fps", type=int, default=25, help="video frames per simulated second")
+    p.add_argument(
+        "--seconds",
+        type=float_in(0.0, MAX_SECONDS, lo_open=True),
+        default=2.0,
+        help=f"simulated time in s, in (0, {MAX_SECONDS:g}] (default: %(default)s)",
+    )
+    p.add_argument(
+        "--res",
+        type=int_in(8, MAX_RES),
+        default=128,
+        help=f"grid nodes per axis, 8 to {MAX_RES} (default: %(default)s)",
+    )
+    p.add_argument(
+        "--fps", type=int_in(1, MAX_FPS), default=25, help="video frames per simulated second"
+    )
     p.add_argument("--device", default=None, help="warp device (default: cuda if present)")
     p.set_defaults(func=cmd_demo)
 
@@ -49,7 +88,7 @@ def _add_bench(sub) -> None:
         "fixed placement, and the latency of the deployed tau-sensor observer per frame.",
     )
     t.add_argument("--dim", type=int, choices=(2, 3), default=2)
-    t.add_argument("--budget", type=int, default=5, help="tau of the deployed observer")
+    t.add_argument("--budget", type=int_in(1, 400), default=5, help="tau of the deployed observer")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     t.set_defaults(func=cmd_bench_train)
     s = bsub.add_parser(
@@ -61,9 +100,13 @@ def _add_bench(sub) -> None:
         "(pip install 'softsense[bench]'). Compilation is excluded from the timing.",
     )
     s.add_argument("--dim", type=int, choices=(2, 3), default=2)
-    s.add_argument("--steps", type=int, default=200, help="forward steps timed")
-    s.add_argument("--backward-steps", type=int, default=100, help="steps differentiated")
-    s.add_argument("--repeats", type=int, default=5, help="timed repeats (best is kept)")
+    s.add_argument("--steps", type=int_in(1, MAX_STEPS), default=200, help="forward steps timed")
+    s.add_argument(
+        "--backward-steps", type=int_in(1, MAX_STEPS), default=100, help="steps differentiated"
+    )
+    s.add_argument(
+        "--repeats", type=int_in(1, 1000), default=5, help="timed repeats (best is kept)"
+    )
     s.add_argument("--no-peer", action="store_true", help="skip the Taichi peer")
     s.add_argument("--device", default=None)
     s.add_argument("--json", action="store_true", help="print one JSON object")
@@ -135,6 +178,7 @@ def cmd_bench_train(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    check_out_dir(args.out)
     from .robots import crawler2d, periodic_actuation
     from .sim import as_actuation
     from .viz.frames import label_colors, write_video
@@ -178,9 +222,7 @@ def cmd_demo(args) -> int:
 
 
 def _add_robot_commands(sub) -> None:
-    from .robots.library import ROBOTS
-
-    names = ", ".join(ROBOTS)
+    names = ", ".join(ROBOT_NAMES)
     p = sub.add_parser(
         "robots",
         help="list the robot library",
@@ -199,10 +241,10 @@ def _add_robot_commands(sub) -> None:
     p.add_argument("robot", help="library name or robot spec file")
     p.add_argument("--out", default="robot.png", help="PNG to write (default: %(default)s)")
     p.add_argument(
-        "--candidates", type=int, default=400, help="candidate sensors to mark (0: none)"
+        "--candidates", type=NONNEG, default=400, help="candidate sensors to mark (0: none)"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the candidate choice")
-    p.add_argument("--size", type=int, default=512, help="image edge in pixels")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the candidate choice")
+    p.add_argument("--size", type=int_in(16, MAX_IMAGE), default=512, help="image edge in pixels")
     p.set_defaults(func=cmd_show)
 
     p = sub.add_parser(
@@ -213,12 +255,21 @@ def _add_robot_commands(sub) -> None:
         "max strain, wall time).",
     )
     p.add_argument("robot", help="library name or robot spec file")
-    p.add_argument("--steps", type=int, default=None, help="steps to simulate (default: 2 s)")
+    p.add_argument(
+        "--steps",
+        type=int_in(1, MAX_STEPS),
+        default=None,
+        help=f"steps to simulate, 1 to {MAX_STEPS} (default: 2 s)",
+    )
     p.add_argument("--out", default="run.gif", help="video to write (default: %(default)s)")
     p.add_argument("--summary", default=None, help="JSON summary path (default: next to --out)")
-    p.add_argument("--amplitude", type=float, default=None, help="actuation amplitude override")
-    p.add_argument("--fps", type=int, default=25, help="video frames per simulated second")
-    p.add_argument("--size", type=int, default=384, help="video edge in pixels")
+    p.add_argument(
+        "--amplitude", type=float_in(), default=None, help="actuation amplitude override"
+    )
+    p.add_argument(
+        "--fps", type=int_in(1, MAX_FPS), default=25, help="video frames per simulated second"
+    )
+    p.add_argument("--size", type=int_in(16, MAX_IMAGE), default=384, help="video edge in pixels")
     p.add_argument(
         "--color",
         default="group",
@@ -297,6 +348,7 @@ def cmd_show(args) -> int:
     from .sensing.candidates import choose_candidates
     from .viz.frames import render_frame, view_box
 
+    check_out_file(args.out)
     robot = _load_robot(args.robot)
     markers = None
     if args.candidates > 0:
@@ -330,6 +382,8 @@ def cmd_simulate(args) -> int:
     from .viz.frames import view_box, write_video
     from .viz.record import color_by, record_rollout
 
+    check_out_file(args.out)
+    check_out_file(args.summary, "--summary")
     robot = _load_robot(args.robot)
     # Groups as in `show` (clamped particles dark); other fields through color_by.
     paint = (
@@ -339,8 +393,6 @@ def cmd_simulate(args) -> int:
     )
     model, state = robot.finalize(device=args.device)
     steps = args.steps if args.steps is not None else int(round(2.0 / model.dt))
-    if steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {steps}")
     act = as_actuation(model, robot.periodic_actuation(steps, model.dt, amplitude=args.amplitude))
     x0 = state.x.numpy()
     lo, edge = view_box(x0, margin=0.6)
@@ -382,22 +434,27 @@ def cmd_simulate(args) -> int:
 
 
 def _add_pick(sub) -> None:
-    from .robots.library import ROBOTS
-
     p = sub.add_parser(
         "pick",
         help="choose tau sensors by hand on a local web page (human baseline)",
         description=f"Serve a web page on 127.0.0.1 (this machine only) that shows ROBOT "
-        f"({', '.join(ROBOTS)}) at rest with its candidate sensor sites (the datasets' 400, "
+        f"({', '.join(ROBOT_NAMES)}) at rest with its candidate sensor sites (the datasets' 400, "
         "seed 0) and a short video of its motion. The participant clicks exactly N sites and "
         "presses Save; the placement JSON (strategy 'manual') is written to --out, named as "
         "'softsense experiment --manual-dir' expects. Prints the URL to open; by default "
         "opens it in the web browser and exits after the save.",
     )
     p.add_argument("robot", help="library robot name")
-    p.add_argument("--budget", type=int, required=True, help="N, the sensors to choose (tau)")
+    p.add_argument(
+        "--budget", type=int_in(1, 400), required=True, help="N, the sensors to choose (tau)"
+    )
     p.add_argument("--out", default=None, help="placement JSON to write (default: ROBOT-tauN.json)")
-    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: any free)")
+    p.add_argument(
+        "--port",
+        type=int_in(0, 65535),
+        default=0,
+        help="port on 127.0.0.1, 0 to 65535 (default: 0, any free)",
+    )
     p.add_argument(
         "--participant", default=None, help="name or ID stored in the placement's settings"
     )
@@ -410,13 +467,13 @@ def _add_pick(sub) -> None:
     )
     p.add_argument(
         "--timeout",
-        type=float,
+        type=float_in(0.0),
         default=7200.0,
         help="stop after this many seconds without a save (0: never; default: %(default)s)",
     )
     p.add_argument(
         "--seconds",
-        type=float,
+        type=float_in(0.0, MAX_SECONDS),
         default=None,
         help="simulated seconds of the motion video (default: one actuation period, "
         "0.5 s to 1 s; 0: no video)",
@@ -429,22 +486,30 @@ def cmd_pick(args) -> int:
     from .viz.pick import default_out, serve_picker
 
     out = Path(args.out) if args.out else default_out(args.robot, args.budget)
+    check_out_file(out)
+    if args.port:
+        _check_port_free(args.port)
     if out.exists():
         print(f"softsense: note: {out} exists and will be overwritten on save", file=sys.stderr)
     print(f"preparing {args.robot}: candidate sites and a motion video...", file=sys.stderr)
-    server = serve_picker(
-        args.robot,
-        args.budget,
-        out,
-        port=args.port,
-        open_browser=not args.no_browser,
-        participant=args.participant,
-        exit_after_save=args.exit_after_save,
-        timeout_s=args.timeout if args.timeout > 0 else None,
-        motion_s=args.seconds,
-        device=args.device,
-        progress=True,
-    )
+    try:
+        server = serve_picker(
+            args.robot,
+            args.budget,
+            out,
+            port=args.port,
+            open_browser=not args.no_browser,
+            participant=args.participant,
+            exit_after_save=args.exit_after_save,
+            timeout_s=args.timeout if args.timeout > 0 else None,
+            motion_s=args.seconds,
+            device=args.device,
+            progress=True,
+        )
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        raise ValueError(f"cannot serve on 127.0.0.1:{args.port}: {e.strerror or e}") from None
     print(f"open {server.url} to choose {args.budget} sensors on {args.robot} (Ctrl-C stops)")
     sys.stdout.flush()
     try:
@@ -459,6 +524,21 @@ def cmd_pick(args) -> int:
     if server.timed_out:
         print(f"softsense: no placement saved within {args.timeout:g} s", file=sys.stderr)
     return 1
+
+
+def _check_port_free(port: int) -> None:
+    """Raise ValueError if nothing can listen on 127.0.0.1:``port`` (in use, or privileged)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as e:
+            raise ValueError(
+                f"--port {port}: cannot listen on 127.0.0.1:{port} ({e.strerror or e}); "
+                "choose another port or 0 for any free one"
+            ) from None
 
 
 def _add_data(sub) -> None:
@@ -488,8 +568,8 @@ def _add_data(sub) -> None:
         "--profile", default="quick", help="smoke, quick or paper (default: %(default)s)"
     )
     g.add_argument("--out", required=True, help="store path (a folder)")
-    g.add_argument("--seed", type=int, default=0, help="base seed; item i uses (seed, i)")
-    g.add_argument("--workers", type=int, default=None, help="processes (default: CPU cores)")
+    g.add_argument("--seed", type=SEED, default=0, help="base seed; item i uses (seed, i)")
+    g.add_argument("--workers", type=WORKERS, default=None, help="processes (default: CPU cores)")
     g.add_argument(
         "--ray",
         default=None,
@@ -516,6 +596,7 @@ def _add_data(sub) -> None:
 
 
 def cmd_data_generate(args) -> int:
+    check_out_dir(args.out)
     from .data import generate
 
     if args.kind.startswith("grasp") and args.robot not in (None, "gripper2d"):
@@ -535,6 +616,7 @@ def cmd_data_generate(args) -> int:
 
 
 def cmd_data_inspect(args) -> int:
+    check_out_file(args.picture, "--picture")
     from .data.inspect import picture, summarize
 
     summary = summarize(args.path)
@@ -557,8 +639,6 @@ def cmd_data_verify(args) -> int:
 
 
 def _add_experiment(sub) -> None:
-    from .experiments.config import METHODS
-
     p = sub.add_parser(
         "experiment",
         help="run an experiment grid (tasks x robots x budgets x methods x seeds)",
@@ -571,14 +651,14 @@ def _add_experiment(sub) -> None:
         "printing the Table I-style table.",
     )
     p.add_argument("--robots", nargs="+", default=["elephant2d"], help="library robots")
-    p.add_argument("--budgets", nargs="+", type=int, default=[4, 5, 6], help="tau values")
+    p.add_argument("--budgets", nargs="+", type=POSITIVE, default=[4, 5, 6], help="tau values")
     p.add_argument(
         "--methods",
         nargs="+",
         default=["learned", "random", "qr", "variance", "farthest_point", "full"],
-        help=f"placement methods, of: {', '.join(METHODS)}",
+        help=f"placement methods, of: {', '.join(METHOD_NAMES)}",
     )
-    p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per cell")
+    p.add_argument("--seeds", type=POSITIVE, default=5, help="seeds 0..N-1 per cell")
     p.add_argument(
         "--profile", default="quick", help="motion dataset profile (smoke, quick, paper)"
     )
@@ -587,7 +667,7 @@ def _add_experiment(sub) -> None:
     p.add_argument(
         "--manual-dir", default=None, help="folder of <robot>-tau<N>.json human placements"
     )
-    p.add_argument("--workers", type=int, default=None, help="processes (default: CPU cores)")
+    p.add_argument("--workers", type=WORKERS, default=None, help="processes (default: CPU cores)")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="run on Ray: address/auto/local")
     p.add_argument(
         "--tasks",
@@ -597,14 +677,16 @@ def _add_experiment(sub) -> None:
     )
     p.add_argument(
         "--epochs",
-        type=int,
+        type=NONNEG,
         default=None,
         help="fine-tuning epochs once the learned placement is fixed (task default); every "
         "fixed placement trains warmup + max-sparsify + this many, a learned run's most",
     )
-    p.add_argument("--max-sparsify-epochs", type=int, default=None, help="(task default)")
-    p.add_argument("--warmup-epochs", type=int, default=10)
-    p.add_argument("--w-s", type=float, default=None, help="sparsity weight w_s (task default)")
+    p.add_argument("--max-sparsify-epochs", type=NONNEG, default=None, help="(task default)")
+    p.add_argument("--warmup-epochs", type=NONNEG, default=10)
+    p.add_argument(
+        "--w-s", type=float_in(0.0), default=None, help="sparsity weight w_s (task default)"
+    )
     p.add_argument(
         "--estimator", default="straight_through", help="paper, straight_through, concrete"
     )
@@ -618,13 +700,13 @@ def _add_experiment(sub) -> None:
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=float_in(0.0),
         default=0.0,
         help="Gaussian read noise, fraction of each channel's std (paper Table IV: 0.01)",
     )
     p.add_argument(
         "--frame-stride",
-        type=int,
+        type=POSITIVE,
         default=1,
         help="tactile tasks: the LSTM reads every k-th frame of a grasp, the last included "
         "(default %(default)s: all; a learned run's phase 1 costs k times less)",
@@ -651,6 +733,8 @@ def _add_experiment(sub) -> None:
 
 
 def cmd_experiment(args) -> int:
+    check_out_dir(args.out)
+    check_out_dir(args.data_dir, "--data-dir")
     from .experiments import GridConfig, run_grid
 
     grid = GridConfig(
@@ -685,8 +769,16 @@ def cmd_report(args) -> int:
     from .experiments.report import format_table, write_report
     from .experiments.stats import load_runs
 
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise ValueError(f"{folder} is not a folder (give an experiment's --out folder)")
     records = load_runs(args.dir)
     if not records:
+        if (folder / "metrics.json").exists() or (folder / "config.json").exists():
+            raise ValueError(
+                f"{folder} is one run's folder; give the experiment folder that holds runs/ "
+                "(softsense experiment --out)"
+            )
         raise ValueError(f"{args.dir} holds no finished runs (run softsense experiment first)")
     path = write_report(args.dir)
     print(format_table(records))
@@ -715,7 +807,11 @@ def _add_export(sub) -> None:
 def cmd_export(args) -> int:
     from .experiments.export import export
 
-    out = Path(args.out) if args.out is not None else Path(args.run) / "export"
+    run = Path(args.run)
+    if not run.is_dir():
+        raise ValueError(f"run folder {run} does not exist (give OUT/runs/.../seed<S>)")
+    out = Path(args.out) if args.out is not None else run / "export"
+    check_out_dir(out)
     try:
         info = export(args.run, args.format, out)
     except ImportError as e:  # the optional extra is not installed
@@ -745,29 +841,38 @@ def _add_control(sub) -> None:
         "OUT/control.json, closed_loop.gif, latent.png and distance.png.",
     )
     p.add_argument("robot", help="a legged library robot (biped2d, elephant2d, ...)")
-    p.add_argument("--sensors", type=int, default=20, help="tau (default: %(default)s)")
+    p.add_argument("--sensors", type=int_in(1, 400), default=20, help="tau (default: %(default)s)")
     p.add_argument("--out", default="control-output", help="output folder (default: %(default)s)")
-    p.add_argument("--seconds", type=float, default=0.5, help="simulated time per rollout")
-    p.add_argument("--iterations", type=int, default=30, help="gradient iterations per controller")
+    p.add_argument(
+        "--seconds",
+        type=float_in(0.0, MAX_SECONDS, lo_open=True),
+        default=0.5,
+        help="simulated time per rollout",
+    )
+    p.add_argument(
+        "--iterations", type=POSITIVE, default=30, help="gradient iterations per controller"
+    )
     p.add_argument(
         "--interval",
-        type=float,
+        type=float_in(0.0, MAX_SECONDS, lo_open=True),
         default=0.03,
         help="control interval in s: each command sets this long a stretch of actuation "
         "(default %(default)s; with the line hold 30 ms walked biped2d furthest, see "
         "docs/results.md)",
     )
-    p.add_argument("--lr", type=float, default=0.01, help="Adam learning rate of the MLP")
+    p.add_argument(
+        "--lr", type=float_in(0.0, lo_open=True), default=0.01, help="Adam learning rate of the MLP"
+    )
     p.add_argument(
         "--truncate",
-        type=int,
+        type=NONNEG,
         default=4,
         help="backpropagate through at most this many control intervals (0: the whole walk; "
         "the walk is chaotic in the weights, see docs/results.md); default %(default)s",
     )
     p.add_argument(
         "--imitation-noise",
-        type=float,
+        type=float_in(0.0),
         default=0.2,
         help="the closed loop starts from an imitation of the open-loop gait fitted on latents "
         "with this much Gaussian noise (fraction of each latent's std; 0: exact fit); "
@@ -784,19 +889,14 @@ def _add_control(sub) -> None:
     )
     p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
     p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
-    p.add_argument("--workers", type=int, default=None, help="data generation processes")
+    p.add_argument("--workers", type=WORKERS, default=None, help="data generation processes")
     p.set_defaults(func=cmd_control)
 
 
 def cmd_control(args) -> int:
+    check_out_dir(args.out)
     from .control.run import run_control
 
-    if args.sensors < 1 or args.iterations < 1 or args.seconds <= 0 or args.interval <= 0:
-        raise ValueError("--sensors and --iterations must be >= 1, --seconds and --interval > 0")
-    if args.truncate < 0:
-        raise ValueError(f"--truncate must be >= 0 (0: no truncation), got {args.truncate}")
-    if args.imitation_noise < 0:
-        raise ValueError(f"--imitation-noise must be >= 0, got {args.imitation_noise}")
     summary = run_control(
         args.robot,
         args.sensors,
@@ -820,14 +920,21 @@ def cmd_control(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``softsense`` parser; cheap to build (imports neither Warp, PyTorch nor robots)."""
     from . import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="softsense",
         description="softsense: where to put tau strain sensors on a soft robot, and the model "
         "that reads them. Differentiable MLS-MPM simulation (Warp) + learning (PyTorch).",
     )
     parser.add_argument("--version", action="version", version=f"softsense {__version__}")
+    parser.add_argument(
+        "--verbose",
+        action="store_true",
+        help="show Warp's own output (banner, module loads, CUDA driver warning); the same as "
+        "SOFTSENSE_VERBOSE=1",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_demo(sub)
     _add_robot_commands(sub)
@@ -840,17 +947,59 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    import warp as wp
+def _error(message: str) -> int:
+    print(f"softsense: error: {one_line(message)}", file=sys.stderr)
+    return 2
 
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load messages
-    args = build_parser().parse_args(argv)
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one ``softsense`` command; returns the exit code.
+
+    0: done. 2: a user mistake (bad argument, unusable path, settings too large for memory),
+    reported on one stderr line with nothing written. 141: stdout was closed by its reader
+    (``softsense ... | head``). Any other exception is a bug and keeps its traceback (exit 1).
+    """
     try:
-        return int(args.func(args) or 0)
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help, --version, or a parse error already printed on one line
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    previous = os.environ.get(VERBOSE_ENV)
+    if args.verbose:
+        os.environ[VERBOSE_ENV] = "1"  # read when softsense.sim is imported; workers inherit it
+        _reconfigure_warp()
+    try:
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        return stdout_broken()
     except ValueError as e:  # bad input: say what was wrong, no traceback
-        print(f"softsense: error: {e}", file=sys.stderr)
-        return 2
+        return _error(str(e))
+    except MemoryError:
+        return _error(
+            f"not enough memory for softsense {args.command} with these settings; choose "
+            "smaller sizes (see --help)"
+        )
+    except OSError as e:
+        if e.filename is None:  # not about a path the user gave: a bug, keep the traceback
+            raise
+        where = e.filename if e.filename2 is None else f"{e.filename} -> {e.filename2}"
+        return _error(f"{where}: {e.strerror or e}")
+    finally:
+        if args.verbose:
+            if previous is None:
+                os.environ.pop(VERBOSE_ENV, None)
+            else:
+                os.environ[VERBOSE_ENV] = previous
+            _reconfigure_warp()
+
+
+def _reconfigure_warp() -> None:
+    """Apply ``SOFTSENSE_VERBOSE`` again if this process has imported the simulator already."""
+    if "softsense.sim" in sys.modules:
+        from .sim.warp_config import configure
+
+        configure()
 
 
 if __name__ == "__main__":

@@ -5,13 +5,20 @@ The static `Model` (grid, dt, boundaries, per-particle materials) is separate fr
 `step(model, state_in, control, state_out)` advances one step. Gradients flow through
 `CheckpointedRollout` (Warp tapes over recomputed segments) and the PyTorch bridge in
 `softsense.sim.torch_bridge`.
+
+Importing this package makes Warp quiet (no banner, module-load lines or missing-CUDA-driver
+warning) unless ``SOFTSENSE_VERBOSE=1``; see `softsense.sim.warp_config`.
 """
 
-from .builder import ModelBuilder
-from .errors import NonFiniteStateError, ParticleOutOfDomainError, SimulationError
-from .model import FIXED_COROTATED, NEO_HOOKEAN, Model
-from .solver import Grid, as_actuation, rollout, step, zero_actuation
-from .state import Control, State, make_state
+from .warp_config import configure as _configure_warp
+
+_configure_warp()
+
+from .builder import ModelBuilder  # noqa: E402
+from .errors import NonFiniteStateError, ParticleOutOfDomainError, SimulationError  # noqa: E402
+from .model import FIXED_COROTATED, NEO_HOOKEAN, Model  # noqa: E402
+from .solver import Grid, as_actuation, rollout, step, zero_actuation  # noqa: E402
+from .state import Control, State, make_state  # noqa: E402
 
 __all__ = [
     "FIXED_COROTATED",

@@ -1,0 +1,224 @@
+"""Argument checking for the ``softsense`` command line, kept cheap to import.
+
+Nothing here imports Warp, PyTorch or the robot library: building the parser (and so
+``softsense --help``) stays fast. Every check runs while the arguments are parsed, before a
+command starts any work, and a mistake ends in one line on stderr and exit code 2:
+
+- `Parser` is an `argparse.ArgumentParser` without abbreviations (``--out`` is never guessed
+  from ``--o``) whose errors name the (sub)command and point at its ``--help``.
+- `int_in` / `float_in` are ``type=`` functions for numbers in a range (the range is in the
+  message); floats must be finite.
+- `check_out_dir` / `check_out_file` refuse an output path that cannot be created (an existing
+  file where a folder is wanted, a folder where a file is wanted, a parent that is a file or
+  is not writable) without creating anything.
+
+The robot and method names below mirror ``softsense.robots.library.ROBOTS`` and
+``softsense.experiments.config.METHODS`` for help texts only (a test keeps them equal); the
+commands themselves validate against the real ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+ROBOT_NAMES = ("biped2d", "arm2d", "elephant2d", "gripper2d", "arm3d", "quadruped3d", "hexapod3d")
+"""Library robot names (help texts; equal to ``softsense.robots.library.ROBOTS``)."""
+
+VERBOSE_ENV = "SOFTSENSE_VERBOSE"
+"""Shows Warp's own output when ``1`` (equal to ``softsense.sim.warp_config.VERBOSE_ENV``)."""
+
+METHOD_NAMES = ("learned", "random", "qr", "variance", "farthest_point", "manual", "full")
+"""Placement methods (help texts; equal to ``softsense.experiments.config.METHODS``)."""
+
+
+def one_line(text: str) -> str:
+    """``text`` with its lines joined by single spaces (a message for one stderr line)."""
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+class _SubCommands(argparse._SubParsersAction):
+    """Subcommands whose unrecognised arguments are reported by the subcommand's parser."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        key = argparse._UNRECOGNIZED_ARGS_ATTR
+        before = len(getattr(namespace, key, []))
+        super().__call__(parser, namespace, values, option_string)
+        extras = getattr(namespace, key, [])[before:]
+        if extras:
+            chosen = self._name_parser_map[values[0]]
+            chosen.error(f"unrecognized arguments: {' '.join(extras)}")
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser with ``allow_abbrev=False`` whose errors are one line.
+
+    ``softsense demo --bogus`` prints
+    ``softsense demo: error: unrecognized arguments: --bogus (see 'softsense demo --help')``
+    on stderr and exits with code 2. Subparsers made by `add_subparsers` are `Parser` too.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+        self.register("action", "parsers", _SubCommands)
+
+    def error(self, message: str):
+        """Print ``PROG: error: MESSAGE (see 'PROG --help')`` on one line; exit 2."""
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see '{self.prog} --help')\n")
+
+
+def _bounds(lo, hi, fmt: Callable[[object], str] = str) -> str:
+    if hi is None:
+        return f">= {fmt(lo)}"
+    if lo is None:
+        return f"<= {fmt(hi)}"
+    return f"in [{fmt(lo)}, {fmt(hi)}]"
+
+
+def int_in(lo: int | None = None, hi: int | None = None) -> Callable[[str], int]:
+    """A ``type=`` function: an integer in ``[lo, hi]`` (None: unbounded on that side).
+
+    The argparse message names the range, e.g. ``argument --res: expected an integer in
+    [8, 1024], got '100000'``.
+    """
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(
+                f"expected an integer {_bounds(lo, hi)}, got {_clip(text)!r}"
+            )
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def float_in(
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+) -> Callable[[str], float]:
+    """A ``type=`` function: a finite number in ``[lo, hi]`` (``(lo, hi]`` if ``lo_open``).
+
+    NaN and infinities are refused; the message names the range.
+    """
+
+    def describe() -> str:
+        if lo is None and hi is None:
+            return "a finite number"
+        if lo_open and hi is None:
+            return f"a number > {lo:g}"
+        if lo_open:
+            return f"a number in ({lo:g}, {hi:g}]"
+        return f"a number {_bounds(lo, hi, lambda v: f'{v:g}')}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        ok = math.isfinite(value)
+        if ok and lo is not None:
+            ok = value > lo if lo_open else value >= lo
+        if ok and hi is not None:
+            ok = value <= hi
+        if not ok:
+            raise argparse.ArgumentTypeError(f"expected {describe()}, got {_clip(text)!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def _clip(text: str, n: int = 40) -> str:
+    return text if len(text) <= n else text[:n] + "..."
+
+
+def _is_url(path: str) -> bool:
+    return "://" in str(path)
+
+
+def _check_parent(path: Path, flag: str) -> None:
+    """The nearest existing ancestor of ``path`` is a writable folder."""
+    parent = path.parent
+    while not parent.exists():
+        if parent == parent.parent:
+            break
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise ValueError(f"{flag} {path}: {parent} is a file, not a folder; choose another path")
+    if not os.access(parent, os.W_OK | os.X_OK) or not _can_create_in(parent):
+        raise ValueError(f"{flag} {path}: cannot create anything in {parent}; choose another path")
+
+
+def _can_create_in(folder: Path) -> bool:
+    """True if a folder can be made (and is removed again) in ``folder``.
+
+    ``os.access`` says yes to root everywhere, also in ``/proc``; trying is the only sure test.
+    """
+    import tempfile
+
+    try:
+        probe = tempfile.mkdtemp(prefix=".softsense-probe-", dir=folder)
+    except OSError:
+        return False
+    os.rmdir(probe)
+    return True
+
+
+def check_out_dir(path: str | os.PathLike | None, flag: str = "--out") -> None:
+    """Raise ValueError unless ``path`` is an existing folder or one that can be created.
+
+    Creates nothing (a probe folder is made and removed in the nearest existing ancestor when
+    ``path`` does not exist). URLs (``scheme://...``) and None are not checked.
+    """
+    if path is None or _is_url(str(path)):
+        return
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise ValueError(f"{flag} {p} is an existing file, not a folder; choose another path")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise ValueError(f"{flag} {p}: the folder is not writable; choose another path")
+        return
+    _check_parent(p, flag)
+
+
+def check_out_file(path: str | os.PathLike | None, flag: str = "--out") -> None:
+    """Raise ValueError unless ``path`` names a file that can be written (or overwritten)."""
+    if path is None or _is_url(str(path)):
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{flag} {p} is a folder; give a file name")
+    if p.exists():
+        if not os.access(p, os.W_OK):
+            raise ValueError(f"{flag} {p}: the file is not writable; choose another path")
+        return
+    _check_parent(p, flag)
+
+
+def stdout_broken() -> int:
+    """After a BrokenPipeError on stdout: silence further writes; return the exit code 141.
+
+    141 = 128 + SIGPIPE, what a shell reports for a command that stops when its reader
+    (``| head``) goes away. stdout is pointed at os.devnull so that the interpreter's final
+    flush does not fail a second time.
+    """
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass
+    return 141

@@ -7,6 +7,9 @@ PY := $(VENV)/bin/python
 # The CPU build of PyTorch. Installed first so the plain `torch` requirement of the package
 # does not pull a multi-GB CUDA build; override (e.g. TORCH_SPEC=torch) on a GPU machine.
 TORCH_SPEC ?= torch==2.13.0
+# Where `make demo` writes its experiment (runs, data, report). Not `demo-output`: that is the
+# default folder of `softsense demo`, a different job (the crawler's GIF and summary).
+DEMO_OUT ?= demo-experiment
 
 .PHONY: demo test lint format bench clean
 
@@ -28,7 +31,7 @@ $(VENV)/.installed-test: pyproject.toml $(VENV)/.base
 # learned placement against random and QR at tau = 5 with 3 seeds, and the report.
 demo: $(VENV)/.installed
 	$(VENV)/bin/softsense experiment --robots elephant2d --budgets 5 \
-		--methods learned random qr --seeds 3 --profile quick --out demo-output
+		--methods learned random qr --seeds 3 --profile quick --out $(DEMO_OUT)
 
 test: $(VENV)/.installed-test chromium
 	$(VENV)/bin/ruff check src tests benchmarks examples
@@ -54,4 +57,4 @@ bench: $(VENV)/.installed-test
 	$(VENV)/bin/softsense bench sim --json
 
 clean:
-	rm -rf $(VENV) demo-output .pytest_cache
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

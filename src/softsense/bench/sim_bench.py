@@ -5,10 +5,15 @@ The scene is fixed so numbers are comparable across machines and with the Taichi
 3D: 64^3 grid, 29,791 particles (a 31^3 block). Four actuator groups (quadrants) driven by
 sine waves, fixed-corotated material, gravity and a frictional ground. Compilation is excluded:
 every measured call is preceded by a warm-up call of the same kernels.
+
+A run takes a minute or more (compilation, repeats, the peer), so each phase is announced on
+stderr as it starts (see `run_sim_benchmark`'s ``progress``); nothing is printed inside a timed
+region.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import platform
 import resource
@@ -72,6 +77,30 @@ def bench_scene(dim: int, steps: int, precision: str = "float32", device: str | 
     return model, state, actuation, peer
 
 
+class _Phases:
+    """One line on stderr as each phase of the benchmark starts, and one at the end.
+
+    Called only between timed regions, so the printing is never part of a measurement.
+    """
+
+    def __init__(self, label: str, total: int, enabled: bool) -> None:
+        self.label, self.total, self.enabled = label, total, enabled
+        self.done = 0
+        self.t0 = time.perf_counter()
+
+    def start(self, what: str) -> None:
+        self.done += 1
+        self._print(f"[{self.done}/{self.total}] {what}")
+
+    def finish(self) -> None:
+        self._print("done")
+
+    def _print(self, text: str) -> None:
+        if self.enabled:
+            elapsed = time.perf_counter() - self.t0
+            print(f"{self.label}: {text} ({elapsed:.0f} s so far)", file=sys.stderr, flush=True)
+
+
 def _best(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -114,22 +143,36 @@ def run_sim_benchmark(
     repeats: int = 3,
     peer: bool = True,
     device: str | None = None,
+    progress: bool | None = None,
 ) -> dict:
     """Measure forward and forward+backward throughput; returns the JSON-ready dict.
 
     ``backward_pps`` uses the default checkpointing policy (for short rollouts the whole
     rollout is one taped segment, so nothing is recomputed); ``backward_checkpointed_pps``
     forces ten segments, each recomputed once in the backward pass.
+
+    ``progress``: print one line per phase (compile, forward repeats, the two forward+backward
+    settings, the peer) on stderr as it starts; ``None`` (default) does so only when stderr is
+    a terminal, so logs and pipes stay clean.
     """
+    if progress is None:
+        progress = sys.stderr.isatty()
+    # Counted without importing Taichi, so nothing of it is loaded while ours is measured.
+    peer_installed = peer and importlib.util.find_spec("taichi") is not None
+    phases = _Phases(f"bench sim {dim}D", 5 if peer_installed else 4, progress)
+    phases.start("building the scene, compiling and warming up the forward kernels")
     model, state, actuation, peer_scene = bench_scene(
         dim, max(steps, backward_steps), device=device
     )
     P = model.num_particles
-    rollout(model, state, actuation, steps=3)  # compile + warm up
+    rollout(model, state, actuation, steps=min(3, steps))  # compile + warm up
+    phases.start(f"forward: best of {repeats} runs of {steps} steps")
     fwd = _best(lambda: rollout(model, state, actuation, steps=steps), repeats)
 
     act_b = as_actuation(model, actuation.numpy()[:backward_steps], requires_grad=True)
     seed = {backward_steps: {"x": np.ones((P, dim), model.numpy_scalar())}}
+
+    timed = max(1, repeats - 1)
 
     def timed_gradient(k):
         # One engine per setting, reused as an optimisation loop would: the first call builds
@@ -141,10 +184,15 @@ def run_sim_benchmark(
             roll.backward(seed)
 
         fwd_bwd()
-        return _best(fwd_bwd, max(1, repeats - 1)), roll.segment_length
+        return _best(fwd_bwd, timed), roll.segment_length
 
+    phases.start(
+        f"forward+backward, default checkpointing: compile, then best of {timed} runs of "
+        f"{backward_steps} steps"
+    )
     bwd, k = timed_gradient(None)
     k_small = max(1, backward_steps // 10)
+    phases.start(f"forward+backward, a checkpoint every {k_small} steps: best of {timed} runs")
     bwd_ckpt, _ = timed_gradient(k_small)
     result = {
         "benchmark": "sim",
@@ -168,6 +216,7 @@ def run_sim_benchmark(
         from . import taichi_peer
 
         if taichi_peer.available():
+            phases.start("Taichi peer: compile, forward and forward+backward")
             out = taichi_peer.run_peer(peer_scene, steps=steps, backward=True, repeats=repeats)
             result["peer"] = f"taichi {out['taichi_version']} ({out['arch']})"
             result["peer_forward_pps"] = out["forward_pps"]
@@ -177,4 +226,5 @@ def run_sim_benchmark(
                 result["backward_ratio_vs_peer"] = result["backward_pps"] / out["backward_pps"]
         else:
             result["peer"] = "taichi not installed (pip install 'softsense[bench]')"
+    phases.finish()
     return result

@@ -6,7 +6,10 @@ from it (dataset + seed). CLI flags of ``softsense experiment`` map onto `GridCo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 #: Every placement method an experiment can compare (``learned`` is Algorithm 1).
 METHODS = ("learned", "random", "qr", "variance", "farthest_point", "manual", "full")
@@ -150,10 +153,18 @@ class RunConfig:
             raise ValueError("method 'manual' needs a placement JSON file (manual=...)")
         if not 0.0 < self.init_theta < 1.0:
             raise ValueError(f"init_theta must lie in (0, 1), got {self.init_theta}")
-        if self.budget < 1:
-            raise ValueError(f"budget must be >= 1, got {self.budget}")
-        if self.frame_stride < 1:
-            raise ValueError(f"frame_stride must be >= 1, got {self.frame_stride}")
+        _check_numbers(self)
+        _check_choices(self)
+        if self.method == "learned" and self.epochs < 1:
+            raise ValueError(
+                f"epochs must be >= 1 for the learned method (it is scored on its fine-tuning "
+                f"epochs), got {self.epochs}"
+            )
+        if self.method != "learned" and self.fixed_epochs < 1:
+            raise ValueError(
+                "a fixed placement trains warmup_epochs + max_sparsify_epochs + epochs epochs; "
+                f"they add up to {self.fixed_epochs}, need >= 1"
+            )
         if self.frame_stride > 1 and self.task == "proprioception":
             raise ValueError(
                 "frame_stride subsamples the frames of a grasp; it applies to the tactile "
@@ -167,10 +178,6 @@ class RunConfig:
             raise ValueError(
                 "reading_scale='sensor' is implemented for the tactile tasks (grasp-shape, "
                 "grasp-stiffness) only; proprioception scales readings per channel"
-            )
-        if self.noise < 0:
-            raise ValueError(
-                f"noise must be >= 0 (a fraction of the channel std), got {self.noise}"
             )
 
     @property
@@ -209,3 +216,210 @@ class GridConfig:
     manual_dir: str | None = None
     run: dict = field(default_factory=dict)
     tasks: list[str] = field(default_factory=lambda: ["proprioception"])
+
+
+# ----------------------------------------------------------------------------- validation
+
+#: Integer fields of `RunConfig` and their least allowed value.
+_INT_MIN = {
+    "budget": 1,
+    "seed": 0,
+    "epochs": 0,
+    "warmup_epochs": 0,
+    "max_sparsify_epochs": 0,
+    "batch_size": 1,
+    "latent": 1,
+    "split_seed": 0,
+    "greedy_pool": 0,
+    "frame_stride": 1,
+}
+#: Float fields of `RunConfig`: (least value, whether the least value itself is allowed, what).
+_FLOAT_MIN = {
+    "w_s": (0.0, True, "sparsity weight"),
+    "w_s_growth": (0.0, False, "growth factor of w_s per epoch"),
+    "logit_lr": (0.0, False, "learning rate of the selection logits"),
+    "lr": (0.0, False, "learning rate"),
+    "w_r": (0.0, True, "weight of the KL term"),
+    "noise": (0.0, True, "a fraction of the channel std"),
+}
+#: `RunConfig` fields a grid sets per run (not through `GridConfig.run`).
+_PER_RUN = ("robot", "method", "budget", "seed", "data", "task", "manual")
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _check_numbers(cfg: RunConfig) -> None:
+    """ValueError naming the first `RunConfig` number out of range (or not a number)."""
+    for name, least in _INT_MIN.items():
+        value = getattr(cfg, name)
+        if not _is_int(value) or value < least:
+            raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+    for name, (least, inclusive, what) in _FLOAT_MIN.items():
+        value = getattr(cfg, name)
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = number and math.isfinite(value) and (value >= least if inclusive else value > least)
+        if not ok:
+            bound = f">= {least:g}" if inclusive else f"> {least:g}"
+            raise ValueError(f"{name} must be {bound} and finite ({what}), got {value!r}")
+
+
+def _check_choices(cfg: RunConfig) -> None:
+    """ValueError for an unknown estimator or rounding (imported here: they live with the
+    models and placement, which need torch)."""
+    from ..models import ESTIMATORS
+    from ..placement.learned import ROUNDINGS
+
+    if cfg.estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {cfg.estimator!r}")
+    if cfg.rounding not in ROUNDINGS:
+        raise ValueError(f"rounding must be one of {', '.join(ROUNDINGS)}, got {cfg.rounding!r}")
+
+
+def task_settings(task: str, run: dict) -> dict:
+    """The `GridConfig.run` settings that apply to a run of ``task``: proprioception drops
+    ``frame_stride`` (it subsamples grasps) and the tactile default ``reading_scale =
+    "sensor"``."""
+    settings = dict(run)
+    if task == "proprioception":
+        settings.pop("frame_stride", None)
+        if settings.get("reading_scale") == "sensor":
+            settings.pop("reading_scale")
+    return settings
+
+
+def _names(what: str, values: object, allowed) -> list:
+    """``values`` as a list, or ValueError unless it is a non-empty list of ``allowed``."""
+    if isinstance(values, str) or not isinstance(values, (list, tuple)) or not values:
+        raise ValueError(f"{what} must be a non-empty list of {', '.join(allowed)}, got {values!r}")
+    unknown = [v for v in values if v not in allowed]
+    if unknown:
+        raise ValueError(f"unknown {what} {unknown}; choose from {', '.join(allowed)}")
+    return list(values)
+
+
+def _zarr_store_at_or_above(path: Path) -> Path | None:
+    """The nearest folder at or above ``path`` that is a Zarr store (``zarr.json``, or
+    ``.zgroup`` / ``.zarray`` of Zarr 2), or None."""
+    for folder in (path, *path.parents):
+        if any((folder / f).is_file() for f in ("zarr.json", ".zgroup", ".zarray")):
+            return folder
+    return None
+
+
+def check_output_folder(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a Path, or ValueError unless it is a folder softsense may write into or
+    create: not an existing file, not inside (or equal to) a Zarr store, and under an
+    existing, writable folder. Creates nothing."""
+    p = Path(path).expanduser()
+    full = Path(os.path.abspath(p))
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {p} is an existing file, not a folder; pass a folder")
+    store = _zarr_store_at_or_above(full)
+    if store is not None:
+        raise ValueError(
+            f"{what} {p} lies inside the data store {store}; pass a folder outside any store"
+        )
+    parent = full
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{what} {p} cannot be created: {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{what} {p} cannot be created: {parent} is not writable")
+    return p
+
+
+def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
+    """Check every setting of ``grid`` (and the worker count) before any work starts; raises
+    ValueError (one line: what is wrong and what is allowed) and touches no file.
+
+    Checks: tasks, methods and (for proprioception) robots are known names; budgets are
+    integers >= 1 and at most the profile's candidates; seeds >= 1; the profile exists for
+    every task; ``workers`` >= 1 when given; ``run`` holds only `RunConfig` fields a grid may
+    share, each valid for every task and method of the grid (epochs, estimator, rounding,
+    noise, frame_stride, ...; see `RunConfig`); ``manual`` has its placement files; ``out``
+    and ``data_dir`` are folders that can be written (see `check_output_folder`).
+    """
+    from ..data import grasp, motion
+
+    tasks = _names("tasks", grid.tasks, tuple(TASK_DEFAULTS))
+    methods = _names("methods", grid.methods, METHODS)
+    if "proprioception" in tasks:
+        from ..robots import ROBOTS
+
+        _names("robots", grid.robots, tuple(ROBOTS))
+    budgets = grid.budgets
+    if not isinstance(budgets, (list, tuple)) or not budgets:
+        raise ValueError(f"budgets must be a non-empty list of integers >= 1, got {budgets!r}")
+    bad = [b for b in budgets if not _is_int(b) or b < 1]
+    if bad:
+        raise ValueError(f"budgets must be integers >= 1 (sensors per run), got {bad}")
+    if not _is_int(grid.seeds) or grid.seeds < 1:
+        raise ValueError(f"seeds must be an integer >= 1 (seeds 0..N-1), got {grid.seeds!r}")
+    if workers is not None and (not _is_int(workers) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1 (processes), got {workers!r}")
+    for task in tasks:
+        profiles = motion.PROFILES if task == "proprioception" else grasp.PROFILES
+        if grid.profile not in profiles:
+            raise ValueError(
+                f"unknown profile {grid.profile!r} for {task}; choose from {', '.join(profiles)}"
+            )
+        candidates = profiles[grid.profile].candidates
+        too_many = [b for b in budgets if b > candidates]
+        if too_many and any(m != "full" for m in methods):
+            raise ValueError(
+                f"budgets {too_many} exceed the {candidates} candidate sensors of the "
+                f"{grid.profile!r} {task} profile; choose budgets from 1 to {candidates}"
+            )
+    if not isinstance(grid.run, dict):
+        raise ValueError(f"run must be a dict of RunConfig settings, got {grid.run!r}")
+    shared = [f.name for f in fields(RunConfig) if f.name not in _PER_RUN]
+    unknown = [k for k in grid.run if k not in shared]
+    if unknown:
+        raise ValueError(f"unknown run settings {unknown}; choose from {', '.join(shared)}")
+    for task in tasks:
+        robot = grid.robots[0] if task == "proprioception" else "gripper2d"
+        for method in methods:
+            RunConfig(  # validates in __post_init__
+                robot=robot,
+                method=method,
+                budget=max(budgets),
+                seed=grid.seeds - 1,
+                data="",
+                task=task,
+                manual="manual.json" if method == "manual" else None,
+                **task_settings(task, grid.run),
+            )
+    if "manual" in methods:
+        _check_manual(grid, tasks)
+    check_output_folder(grid.out, "out (--out)")
+    if grid.data_dir:
+        check_output_folder(grid.data_dir, "data_dir (--data-dir)")
+
+
+def _check_manual(grid: GridConfig, tasks: list[str]) -> None:
+    """Method ``manual`` needs ``manual_dir`` with one ``<problem>-tau<budget>.json`` per
+    problem and budget."""
+    if not grid.manual_dir:
+        raise ValueError(
+            "method 'manual' needs --manual-dir, a folder of placement JSON files named "
+            "<robot or task>-tau<budget>.json (e.g. written with softsense pick)"
+        )
+    folder = Path(grid.manual_dir)
+    if not folder.is_dir():
+        raise ValueError(f"manual_dir (--manual-dir) {folder} is not a folder")
+    problems = [r for r in grid.robots] if "proprioception" in tasks else []
+    problems += [t for t in tasks if t != "proprioception"]
+    missing = [
+        f"{p}-tau{b}.json"
+        for p in problems
+        for b in grid.budgets
+        if not (folder / f"{p}-tau{b}.json").is_file()
+    ]
+    if missing:
+        raise ValueError(
+            f"method 'manual' needs placement files in {folder} that are missing: "
+            f"{', '.join(missing)}"
+        )

@@ -33,6 +33,7 @@ from torch import nn
 
 from ..models import ProprioceptionVAE
 from ..placement import Placement
+from .config import check_output_folder
 from .layout import is_done, read_json, write_json
 
 __all__ = [
@@ -60,7 +61,42 @@ _AXES = "xyz"
 
 
 class RunFolderError(ValueError):
-    """A run folder that cannot be deployed: missing, unfinished, or lacking a file."""
+    """A run folder that cannot be deployed: missing, unfinished, lacking a file, or with a
+    file that cannot be read (truncated, not what it should be, a pickle asking for code)."""
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0].strip()}" if text else type(err).__name__
+
+
+def _read(file: Path, read):
+    """``read(file)``, or `RunFolderError` naming ``file`` when it cannot be read."""
+    try:
+        return read(file)
+    except RunFolderError:
+        raise
+    except Exception as e:  # truncated zip, bad JSON, refused pickle, ...
+        if "Weights only load failed" in str(e):
+            why = "is refused: it asks to run code or build objects beyond tensors"
+        else:
+            why = f"is unreadable ({_first_line(e)})"
+        raise RunFolderError(
+            f"{file} {why}; the run folder is damaged: train the run again (delete the folder "
+            "and rerun softsense experiment)"
+        ) from None
+
+
+def _json_object(file: Path) -> dict:
+    value = read_json(file)
+    if not isinstance(value, dict):
+        raise RunFolderError(f"{file} holds a {type(value).__name__}, not a JSON object")
+    return value
+
+
+def _npz_arrays(file: Path) -> dict[str, np.ndarray]:
+    with np.load(file) as norm:  # allow_pickle stays False
+        return {k: norm[k] for k in norm.files}
 
 
 def reading_channel_names(dim: int) -> list[str]:
@@ -189,7 +225,7 @@ def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) ->
     run is not finished (no ``done`` file), a file is missing, or the files disagree.
     """
     run = check_run(run_dir)
-    spec = read_json(run / "model.json")
+    spec = _read(run / "model.json", _json_object)
     task = spec.get("task", "proprioception")  # runs written before tasks existed lack it
     if task != "proprioception":
         raise RunFolderError(
@@ -202,12 +238,15 @@ def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) ->
         model = ProprioceptionVAE(**{k: v for k, v in spec.items() if k in params})
     except TypeError as e:
         raise RunFolderError(f"{run / 'model.json'}: bad constructor arguments ({e})") from None
-    state = torch.load(run / "model.pt", map_location="cpu", weights_only=True)
+    state = _read(run / "model.pt", lambda f: torch.load(f, map_location="cpu", weights_only=True))
+    if not isinstance(state, dict):
+        raise RunFolderError(f"{run / 'model.pt'} holds a {type(state).__name__}, not a state dict")
     try:
         model.load_state_dict(state)
     except RuntimeError as e:
-        raise RunFolderError(f"{run / 'model.pt'} does not match model.json: {e}") from None
-    placement = Placement.load(run / "placement.json")
+        detail = " ".join(str(e).split())  # PyTorch's message runs over several lines
+        raise RunFolderError(f"{run / 'model.pt'} does not match model.json: {detail}") from None
+    placement = _read(run / "placement.json", Placement.load)
     n = model.select.logits.numel()
     placement.validate(n)
     fixed = model.select.fixed_mask
@@ -219,8 +258,7 @@ def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) ->
                 f"model's fixed selection {chosen}"
             )
         model.select.fix(fixed.clone())  # the masked model then uses exactly this placement
-    with np.load(run / "normalization.npz") as norm:
-        stats = {k: norm[k] for k in norm.files}
+    stats = _read(run / "normalization.npz", _npz_arrays)
     need = ("reading_mean", "reading_std", "target_mean", "target_std", "rest_scaled")
     lacking = [k for k in need if k not in stats]
     if lacking:
@@ -335,9 +373,14 @@ def export_onnx(
     if exporter not in EXPORTERS:
         raise ValueError(f"exporter must be one of {EXPORTERS}, got {exporter!r}")
     run = check_run(run_dir)
+    out = check_output_folder(out_dir, "export folder (--out)")
     observer = load_observer(run, outputs)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(
+            f"export folder (--out) {out} cannot be created: {e.strerror or e}"
+        ) from None
     onnx_path = out / "observer.onnx"
     tau, d = observer.budget, observer.dim
     # Readings spread like the training data; batch 3 so the tracer keeps the batch symbolic.

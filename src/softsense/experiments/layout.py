@@ -33,6 +33,8 @@ millimetres for readability.
 from __future__ import annotations
 
 import json
+import os
+import re
 from pathlib import Path
 
 #: Keys of ``metrics.json``.
@@ -71,9 +73,44 @@ def is_done(path: str | Path) -> bool:
     return (Path(path) / "done").exists()
 
 
+_TAU, _SEED = re.compile(r"tau-?\d+"), re.compile(r"seed-?\d+")
+
+
+def is_run_folder(path: str | Path) -> bool:
+    """Whether ``path`` is named like a run folder: ``.../<robot>/<method>/tau<t>/seed<s>``."""
+    path = Path(os.path.abspath(path))
+    return (
+        _SEED.fullmatch(path.name) is not None
+        and _TAU.fullmatch(path.parent.name) is not None
+        and len(path.parents) >= 4
+    )
+
+
+def run_folders(root: str | Path) -> list[Path]:
+    """Every run folder (finished or not) at or below ``root``, sorted: ``root`` may be an
+    experiment folder (``OUT``, holding ``runs/``), one run folder, or any folder in between
+    (``OUT/runs``, ``OUT/runs/<robot>``, ...). Zarr stores are not searched."""
+    root = Path(root)
+    if (root / "runs").is_dir():
+        return sorted(p for p in (root / "runs").glob("*/*/tau*/seed*") if p.is_dir())
+    if is_run_folder(root):
+        return [root] if root.is_dir() else []
+    found = []
+    for folder, subdirs, files in os.walk(root):
+        here = Path(folder)
+        if "zarr.json" in files or ".zgroup" in files:
+            subdirs.clear()  # a data store: nothing of ours inside
+            continue
+        if here != root and is_run_folder(here):
+            found.append(here)
+            subdirs.clear()  # a run folder holds no runs
+    return sorted(found)
+
+
 def finished_runs(out: str | Path) -> list[Path]:
-    """Every finished run folder under ``out`` (sorted)."""
-    return sorted(p.parent for p in (Path(out) / "runs").glob("*/*/tau*/seed*/done"))
+    """Every finished run folder (one with a ``done`` file) at or below ``out`` (see
+    `run_folders`), sorted."""
+    return [p for p in run_folders(out) if is_done(p)]
 
 
 def write_json(path: Path, data: object) -> None:

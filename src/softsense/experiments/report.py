@@ -5,6 +5,9 @@ gap-closed table and per-robot figures, written as Markdown and HTML from the ru
 ``OUT/report_files/``. It needs nothing but the folders (see `layout`): a section whose data is
 missing (no learned runs, no theta, no latent traversal, ...) is replaced by a one-line note,
 and a figure that fails to draw becomes a note too, so a partial grid still gets a report.
+``out`` may be an experiment folder, one run folder or any folder in between
+(`layout.run_folders`). A finished run whose files cannot be read is left out of the tables
+and listed, with the reason, under "Skipped runs".
 
 The HTML is converted from the Markdown by `markdown_to_html`, a small converter for exactly
 what this module writes (headings, paragraphs, bullet lists, pipe tables, images, bold, code),
@@ -23,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .layout import METRIC_KEYS, is_done
+from .layout import METRIC_KEYS, is_done, run_folders
 from .stats import (
     FULL,
     HEADLINE_METRIC,
@@ -302,7 +305,49 @@ class _Figures:
 
 
 def _unfinished(out: Path) -> int:
-    return sum(1 for p in (out / "runs").glob("*/*/tau*/seed*") if p.is_dir() and not is_done(p))
+    return sum(1 for p in run_folders(out) if not is_done(p))
+
+
+def no_runs_message(folder: str | Path) -> str:
+    """One line saying why ``folder`` gives no report and what to pass instead (for a
+    command that found no finished runs in it)."""
+    folder = Path(folder)
+    expected = (
+        "pass the folder given to softsense experiment --out (the one holding runs/), or a "
+        "folder below it down to one run folder OUT/runs/<robot>/<method>/tau<N>/seed<S>"
+    )
+    if not folder.exists():
+        return f"{folder} does not exist; {expected}"
+    if not folder.is_dir():
+        return f"{folder} is a file, not a folder; {expected}"
+    runs = run_folders(folder)
+    if runs:
+        return (
+            f"{folder} holds {len(runs)} run folder(s), none finished yet: rerun the same "
+            "softsense experiment command to finish them"
+        )
+    return f"{folder} holds no run folders; {expected}"
+
+
+def _skipped_section(skipped: list[tuple[Path, str]], out: Path) -> list[str]:
+    """The runs `load_runs` could not read, each with its reason: they are in no table."""
+    if not skipped:
+        return []
+    md = [
+        "## Skipped runs",
+        "",
+        f"{len(skipped)} finished run(s) could not be read and are left out of every table "
+        "and figure above; fix or delete the file named (deleting the run folder makes the "
+        "next softsense experiment train it again):",
+        "",
+    ]
+    for path, reason in skipped:
+        try:
+            name = path.relative_to(out)
+        except ValueError:
+            name = path
+        md.append(f"- `{name}`: {' '.join(reason.split())}")
+    return md + [""]
 
 
 def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list[str]:
@@ -507,14 +552,16 @@ def write_report(out: str | Path, path: str | Path | None = None) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     figs = _Figures(folder, folder.name)
 
-    records = load_runs(out)
+    skipped: list[tuple[Path, str]] = []
+    records = load_runs(out, skipped=skipped)
     robots = sorted({r.robot for r in records})
     methods = sorted({r.method for r in records}, key=method_sort_key)
     seeds = sorted({r.seed for r in records})
     md = ["# softsense experiment report", ""]
     md += [
         f"- runs: {len(records)} finished"
-        + (f", {n} unfinished (ignored)" if (n := _unfinished(out)) else ""),
+        + (f", {n} unfinished (ignored)" if (n := _unfinished(out)) else "")
+        + (f", {len(skipped)} unreadable (skipped, see Skipped runs)" if skipped else ""),
         f"- robots: {', '.join(robots) or _MISSING}",
         f"- methods: {', '.join(methods) or _MISSING}",
         f"- seeds: {', '.join(map(str, seeds)) or _MISSING}",
@@ -560,6 +607,7 @@ def write_report(out: str | Path, path: str | Path | None = None) -> Path:
                 warnings.warn(f"report section {robot} failed: {e}", RuntimeWarning, stacklevel=2)
                 md += [f"## {robot}", "", f"_Could not draw this robot: {e}_", ""]
 
+    md += _skipped_section(skipped, out)
     text = "\n".join(md).rstrip() + "\n"
     md_path.write_text(text, encoding="utf-8")
     md_path.with_suffix(".html").write_text(markdown_to_html(text), encoding="utf-8")

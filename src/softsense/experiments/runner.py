@@ -1,7 +1,13 @@
 """Run an experiment grid: datasets first (generated or reused), then every run not yet done,
 in a local process pool or on Ray. A run's folder is written by the worker that trains it;
 finished runs (``done`` file) are skipped, unfinished ones resume from their checkpoint, so an
-interrupted grid continues where it stopped when the same command is run again."""
+interrupted grid continues where it stopped when the same command is run again.
+
+Every setting is checked (`config.validate_grid`) before a file is written or data is
+generated. A run whose checkpoint cannot be read (truncated, refused, of another network) is
+named in a warning line, its checkpoint kept aside as ``checkpoint.pt.corrupt-<n>``, and it
+trains from scratch while the grid goes on (`train.train_run` with
+``bad_checkpoint="retrain"``)."""
 
 from __future__ import annotations
 
@@ -14,7 +20,7 @@ from tqdm import tqdm
 
 from ..data.store import settings_differences
 from ..parallel import pool_results, ray_results
-from .config import METHODS, GridConfig, RunConfig
+from .config import METHODS, GridConfig, RunConfig, task_settings, validate_grid
 from .layout import is_done, read_json, run_dir, write_json
 
 
@@ -64,11 +70,7 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
     runs = []
     order = sorted(grid.methods, key=lambda m: m != "learned")
     for task, robot, problem in _problems(grid):
-        settings = dict(grid.run)
-        if task == "proprioception":  # frame_stride subsamples grasps: tactile tasks only
-            settings.pop("frame_stride", None)
-            if settings.get("reading_scale") == "sensor":  # tactile-only, tactile default
-                settings.pop("reading_scale")
+        settings = task_settings(task, grid.run)
         candidates = _candidates(task, grid.profile)
         data = str(dataset_path(grid, problem))
         for method in order:
@@ -122,15 +124,17 @@ def ensure_datasets(grid: GridConfig, workers: int | None, ray: str | None, prog
         )
 
 
-def _train(cfg_dict: dict, folder: str) -> dict:
+def _train(cfg_dict: dict, folder: str, progress: bool = False) -> dict:
     """Train one run of a grid -- unless it was finished since the grid was planned (by
     another grid or script writing the same folder), whose metrics are then returned: a
-    grid's plan can be hours old when a run's turn comes."""
+    grid's plan can be hours old when a run's turn comes. An unreadable checkpoint is set
+    aside and the run retrained (see the module docstring); ``progress``: the run's own bar
+    (only for runs trained in the grid's process, where bars cannot interleave)."""
     from .train import train_run
 
     if is_done(Path(folder)):
         return read_json(Path(folder) / "metrics.json")
-    return train_run(RunConfig(**cfg_dict), folder)
+    return train_run(RunConfig(**cfg_dict), folder, progress=progress, bad_checkpoint="retrain")
 
 
 def stale_reason(cfg: RunConfig, folder: Path) -> str | None:
@@ -176,13 +180,26 @@ def run_grid(
     ray: str | None = None,
     progress: bool = True,
 ) -> list[Path]:
-    """Generate the datasets, then train every unfinished run; returns every run folder."""
-    Path(grid.out).mkdir(parents=True, exist_ok=True)
-    write_json(Path(grid.out) / "grid.json", asdict(grid))
+    """Generate the datasets, then train every unfinished run; returns every run folder.
+
+    Raises ValueError (`validate_grid`) before anything is written when a setting is wrong.
+    ``progress``: bars on stderr (quiet when it is not a terminal): the datasets', the
+    grid's (runs done, and what is training) and, when runs train in this process (one
+    worker), each run's (phase, epochs)."""
+    validate_grid(grid, workers)
+    out = Path(grid.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"out (--out) {out} cannot be created: {err.strerror or err}") from None
+    write_json(out / "grid.json", asdict(grid))
     ensure_datasets(grid, workers, ray, progress)
     runs = plan_runs(grid)
     folders = [folder_of(grid, cfg) for cfg in runs]
-    todo = {str(f): (asdict(cfg), str(f)) for cfg, f in zip(runs, folders) if not is_done(f)}
+    workers = workers or mp.cpu_count()
+    todo_runs = [(cfg, f) for cfg, f in zip(runs, folders) if not is_done(f)]
+    in_process = not ray and (workers <= 1 or len(todo_runs) <= 1)  # as `pool_results` runs
+    todo = {str(f): (asdict(cfg), str(f), progress and in_process) for cfg, f in todo_runs}
     _warn_stale([(cfg, f) for cfg, f in zip(runs, folders) if str(f) not in todo], grid.out)
     bar = tqdm(
         total=len(runs),
@@ -190,16 +207,30 @@ def run_grid(
         desc="experiment runs",
         unit="run",
         file=sys.stderr,
-        disable=not progress,
+        disable=None if progress else True,  # None: quiet when stderr is not a terminal
     )
-    workers = workers or mp.cpu_count()
+    pending = [Path(f).relative_to(grid.out) for f in todo]
+
+    def status(last: str = "") -> None:
+        """The bar's postfix: the last result and what trains now (in order when in this
+        process; a count on a pool or Ray, where runs finish in any order)."""
+        if not pending:
+            now = "all runs trained"
+        elif in_process:
+            now = f"training {pending[0]}"
+        else:
+            now = f"training {min(len(pending), workers)} of {len(pending)} left"
+        bar.set_postfix_str(f"{last}; {now}" if last else now)
+
+    status()
     try:
         results = ray_results(ray, _train, todo) if ray else pool_results(workers, _train, todo)
         for folder, metrics in results:
+            done = Path(folder).relative_to(grid.out)
+            if done in pending:
+                pending.remove(done)
             bar.update(1)
-            bar.set_postfix_str(
-                f"{Path(folder).relative_to(grid.out)}: {metrics['test_error_at_best_val']:.4f}"
-            )
+            status(f"{done}: {metrics['test_error_at_best_val']:.4f}")
     finally:
         bar.close()
     return folders

@@ -192,11 +192,33 @@ def _identity(path: Path) -> tuple[str, str, int, int] | None:
     )
 
 
+def _part(path: Path, name: str, read):
+    """``read(path / name)``, or ValueError naming the file and what is wrong with it (a
+    missing file, bad JSON, a truncated array, a JSON file that is not an object ...)."""
+    file = path / name
+    try:
+        value = read(file)
+    except FileNotFoundError:
+        raise ValueError(f"{name} is missing") from None
+    except Exception as e:  # JSONDecodeError, a truncated .npy, malformed curves ...
+        text = str(e).strip().splitlines()
+        detail = f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
+        raise ValueError(f"{name} is unreadable ({detail})") from None
+    if name.endswith(".json") and name != "curves.json" and not isinstance(value, dict):
+        raise ValueError(f"{name} holds a {type(value).__name__}, not a JSON object")
+    return value
+
+
+def _theta(file: Path) -> np.ndarray:
+    theta = np.load(file)  # allow_pickle stays False: a .npy of objects is refused
+    return theta[None] if theta.ndim == 1 else theta  # a single epoch written flat
+
+
 def load_run(path: str | Path) -> RunRecord:
     """Read one run folder (finished or not) into a `RunRecord`.
 
     Raises:
-        FileNotFoundError / ValueError: a required file is missing or not valid JSON, or the
+        ValueError: a required file is missing or unreadable (named in the message), or the
             folder does not follow ``tau<t>/seed<s>``.
     """
     path = Path(path)
@@ -206,16 +228,13 @@ def load_run(path: str | Path) -> RunRecord:
             f"{path} is not a run folder (expected .../<robot>/<method>/tau<t>/seed<s>)"
         )
     robot, method, tau, seed = ident
-    config = read_json(path / "config.json")
-    placement = read_json(path / "placement.json")
-    metrics = read_json(path / "metrics.json")
-    curves_file = path / "curves.json"
-    curves = _curves_as_columns(read_json(curves_file)) if curves_file.exists() else {}
-    theta = None
-    if (path / "theta.npy").exists():
-        theta = np.load(path / "theta.npy")
-        if theta.ndim == 1:  # a single epoch written flat
-            theta = theta[None]
+    config = _part(path, "config.json", read_json)
+    placement = _part(path, "placement.json", read_json)
+    metrics = _part(path, "metrics.json", read_json)
+    curves = {}
+    if (path / "curves.json").exists():
+        curves = _part(path, "curves.json", lambda f: _curves_as_columns(read_json(f)))
+    theta = _part(path, "theta.npy", _theta) if (path / "theta.npy").exists() else None
     traversal = path / "latent_traversal.npz"
     return RunRecord(
         robot=robot,
@@ -232,18 +251,24 @@ def load_run(path: str | Path) -> RunRecord:
     )
 
 
-def load_runs(out: str | Path) -> list[RunRecord]:
-    """Every finished run (one with a ``done`` file) under ``out``, sorted by folder.
+def load_runs(out: str | Path, skipped: list[tuple[Path, str]] | None = None) -> list[RunRecord]:
+    """Every finished run (one with a ``done`` file) at or below ``out``, sorted by folder:
+    ``out`` is an experiment folder, one run folder or any folder in between
+    (`layout.run_folders`).
 
     Unfinished runs are ignored. A finished run whose files cannot be read is skipped with a
-    `RuntimeWarning` naming it, so one damaged folder does not hide a whole grid.
+    `RuntimeWarning` naming it, so one damaged folder does not hide a whole grid; each is
+    also appended to ``skipped`` as ``(folder, reason)`` when a list is given (the report
+    lists them).
     """
     records = []
     for path in finished_runs(out):
         try:
             records.append(load_run(path))
-        except (OSError, ValueError) as e:  # JSONDecodeError is a ValueError
+        except (OSError, ValueError) as e:
             warnings.warn(f"skipping run {path}: {e}", RuntimeWarning, stacklevel=2)
+            if skipped is not None:
+                skipped.append((path, str(e)))
     return records
 
 

@@ -6,6 +6,15 @@ trains the same network for `RunConfig.fixed_epochs` epochs (as many as a learne
 in all). Every epoch is checkpointed; an interrupted run resumes at the next epoch and ends
 with the numbers of an uninterrupted one.
 
+The checkpoint (``checkpoint.pt``) holds only tensors, state dicts, numbers, strings and lists
+or dicts of those, and is read with ``torch.load(..., weights_only=True)``: a run folder
+cannot make softsense run code (a pickle asking for anything else is refused, never
+executed). A checkpoint that cannot be read -- truncated, not a checkpoint, asking for code,
+or of another network -- raises `CheckpointError` naming it; with
+``bad_checkpoint="retrain"`` (what an experiment grid uses) it is instead kept aside as
+``checkpoint.pt.corrupt-<n>``, one warning line goes to stderr, and the run trains from
+scratch.
+
 Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
 epoch. For the learned method, the scores -- best validation epoch, minimum test error -- only
 count epochs after the placement is fixed: before that the network reads more than tau sensors.
@@ -19,6 +28,7 @@ placement trains as long as a learned run may, often long past its best epoch.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -32,7 +42,24 @@ from .config import RunConfig
 from .layout import write_json
 from .tasks import TaskData, latent_traversal, make_task
 
-__all__ = ["fixed_placement", "latent_traversal", "load_task_data", "train_run"]
+__all__ = [
+    "BAD_CHECKPOINT",
+    "CheckpointError",
+    "fixed_placement",
+    "latent_traversal",
+    "load_task_data",
+    "set_aside",
+    "train_run",
+]
+
+#: What `train_run` does with a checkpoint it cannot read: raise, or keep it aside and retrain.
+BAD_CHECKPOINT = ("raise", "retrain")
+
+
+class CheckpointError(ValueError):
+    """A run's ``checkpoint.pt`` that cannot be resumed from: unreadable (truncated, not a
+    checkpoint), refused (its pickle asks for more than tensors and containers) or of another
+    run (it does not fit the network)."""
 
 
 def load_task_data(cfg: RunConfig) -> TaskData:
@@ -52,19 +79,107 @@ def fixed_placement(cfg: RunConfig, data: TaskData) -> Placement:
 
 
 def train_run(
-    cfg: RunConfig, folder: str | Path, progress: bool = False, stop_after: int | None = None
+    cfg: RunConfig,
+    folder: str | Path,
+    progress: bool = False,
+    stop_after: int | None = None,
+    bad_checkpoint: str = "raise",
 ) -> dict | None:
     """Train (or resume) the run into ``folder``; returns its metrics, or None when
     ``stop_after`` epochs were trained in this call and the run is not finished (tests use it
-    to interrupt a run)."""
+    to interrupt a run).
+
+    Args:
+        progress: show one progress bar on stderr (the phase -- loading data, placing
+            sensors, training, scoring --, then one step per epoch); quiet when stderr is not
+            a terminal.
+        bad_checkpoint: ``"raise"``: an unreadable ``checkpoint.pt`` raises `CheckpointError`;
+            ``"retrain"``: it is renamed ``checkpoint.pt.corrupt-<n>``, a warning line names
+            it on stderr, and the run trains from scratch (the numbers of a fresh run).
+    """
+    if bad_checkpoint not in BAD_CHECKPOINT:
+        raise ValueError(f"bad_checkpoint must be one of {BAD_CHECKPOINT}, got {bad_checkpoint!r}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write_json(folder / "config.json", asdict(cfg))
     torch.set_num_threads(1)  # one run per core; runs in parallel are the faster way to scale
+    bar = _Progress(cfg, progress)
+    try:
+        return _train(cfg, folder, bar, stop_after, bad_checkpoint)
+    finally:
+        bar.close()
+
+
+def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dict | None:
+    bar.phase("loading data")
     task = make_task(cfg.task)
     data = task.load(cfg)
     if cfg.noise > 0:
         _noisy_eval_splits(data, cfg)
+    ckpt = folder / "checkpoint.pt"
+    state = None
+    if ckpt.exists():
+        bar.phase("reading checkpoint")
+        state = _read_checkpoint(ckpt, bad_checkpoint)
+    bar.phase("placing sensors" if cfg.method != "learned" else "building")
+    model, learner = _build(cfg, task, data)
+    curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
+    start = time.perf_counter()
+    elapsed = 0.0
+    best: dict | None = None  # {"epoch", "val", "model"} of the best-validation scored epoch
+    if state is not None:
+        try:
+            learner.load_state_dict(_learner_state_from_checkpoint(state["learner"]))
+            curves, elapsed, best = state["curves"], float(state["elapsed"]), state.get("best")
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
+            problem = f"does not fit this run ({type(err).__name__}: {_one_line(err)})"
+            _bad_checkpoint(ckpt, problem, bad_checkpoint)
+            model, learner = _build(cfg, task, data)  # from scratch: the half-loaded one is gone
+            curves = {k: [] for k in curves}
+            elapsed, best = 0.0, None
+    bar.training(len(curves["phase"]))
+    x_train, y_train = data.points["train"], data.targets["train"]
+    trained = 0
+    while not learner.done:
+        perm = torch.randperm(len(x_train))
+        batches = [
+            (
+                _noisy(x_train[perm[i : i + cfg.batch_size]], cfg),
+                y_train[perm[i : i + cfg.batch_size]],
+            )
+            for i in range(0, len(x_train), cfg.batch_size)
+        ]
+        phase = learner.phase
+        loss = learner.epoch(batches)
+        rng = torch.get_rng_state()  # evaluation draws no random numbers, but keep it exact
+        curves["train_loss"].append(loss)
+        curves["phase"].append({"warmup": 0, "sparsify": 1}.get(phase, 2))
+        for split in ("train", "val", "test"):
+            curves[f"{split}_error"].append(
+                task.error(model, data.points[split], data.targets[split])
+            )
+        torch.set_rng_state(rng)
+        best = _better(best, curves, model)
+        state = {
+            "learner": _learner_state_for_checkpoint(learner.state_dict()),
+            "curves": curves,
+            "elapsed": elapsed + time.perf_counter() - start,
+            "best": best,
+        }
+        torch.save(state, ckpt.with_suffix(".tmp"))
+        ckpt.with_suffix(".tmp").replace(ckpt)
+        trained += 1
+        bar.epoch(phase, curves["val_error"][-1])
+        if stop_after is not None and trained >= stop_after and not learner.done:
+            return None
+    bar.phase("scoring")
+    wall = elapsed + time.perf_counter() - start
+    return _finish(cfg, folder, task, model, learner, data, curves, wall, best)
+
+
+def _build(cfg: RunConfig, task, data: TaskData):
+    """(model, learner) of a run that starts from scratch: seeded, so building twice gives the
+    same network, placement and random stream."""
     n = data.num_candidates
     torch.manual_seed(cfg.seed)
     model = task.build(cfg, data, float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))))
@@ -89,63 +204,111 @@ def train_run(
     if not learned:
         mask = torch.from_numpy(fixed_placement(cfg, data).mask(n))
     score = _training_score(task, model, data) if learned else None
-    learner = CoLearner(model, task.loss(cfg), colearn, fixed_mask=mask, score=score)
-    curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
-    ckpt = folder / "checkpoint.pt"
-    start = time.perf_counter()
-    elapsed = 0.0
-    best: dict | None = None  # {"epoch", "val", "model"} of the best-validation scored epoch
-    if ckpt.exists():
-        state = torch.load(ckpt, weights_only=False)
-        learner.load_state_dict(state["learner"])
-        curves, elapsed, best = state["curves"], state["elapsed"], state.get("best")
-    x_train, y_train = data.points["train"], data.targets["train"]
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    return model, CoLearner(model, task.loss(cfg), colearn, fixed_mask=mask, score=score)
 
-        bar = tqdm(desc=f"{cfg.problem} {cfg.method} tau={cfg.budget} seed={cfg.seed}", unit="ep")
-    trained = 0
-    while not learner.done:
-        perm = torch.randperm(len(x_train))
-        batches = [
-            (
-                _noisy(x_train[perm[i : i + cfg.batch_size]], cfg),
-                y_train[perm[i : i + cfg.batch_size]],
+
+# ----------------------------------------------------------------------------- checkpoints
+
+
+def _learner_state_for_checkpoint(state: dict) -> dict:
+    """`CoLearner.state_dict` with its per-epoch theta arrays (numpy) as tensors, so the
+    checkpoint loads with ``weights_only=True``; `torch.from_numpy` keeps dtype and values."""
+    return {**state, "thetas": [torch.from_numpy(np.asarray(t)) for t in state["thetas"]]}
+
+
+def _learner_state_from_checkpoint(state: dict) -> dict:
+    """The inverse of `_learner_state_for_checkpoint`: theta tensors back to numpy arrays."""
+    return {**state, "thetas": [t.numpy() for t in state["thetas"]]}
+
+
+def _one_line(err: BaseException) -> str:
+    """The first line of an exception's message (PyTorch's run over several lines)."""
+    text = str(err).strip().splitlines()
+    return text[0].strip() if text else type(err).__name__
+
+
+def _read_checkpoint(path: Path, bad_checkpoint: str) -> dict | None:
+    """The checkpoint's contents, read with ``weights_only=True`` (no code runs), or None when
+    it is unreadable and ``bad_checkpoint == "retrain"`` (it was set aside)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated zip, not a zip, a pickle asking for code, ...
+        if "Weights only load failed" in str(err):
+            problem = "is refused: it asks to run code or build objects beyond tensors"
+        else:
+            problem = f"is unreadable ({type(err).__name__}: {_one_line(err)})"
+        _bad_checkpoint(path, problem, bad_checkpoint)
+        return None
+    if not isinstance(state, dict) or not {"learner", "curves", "elapsed"} <= set(state):
+        _bad_checkpoint(path, "is not a softsense training checkpoint", bad_checkpoint)
+        return None
+    return state
+
+
+def set_aside(path: Path) -> Path:
+    """Rename ``path`` to ``<name>.corrupt-<n>`` (the first free n >= 1); returns the new path."""
+    n = 1
+    while (target := path.with_name(f"{path.name}.corrupt-{n}")).exists():
+        n += 1
+    path.replace(target)
+    return target
+
+
+def _bad_checkpoint(path: Path, problem: str, bad_checkpoint: str) -> None:
+    """Raise `CheckpointError`, or (``"retrain"``) set the file aside with a warning line."""
+    if bad_checkpoint == "raise":
+        raise CheckpointError(
+            f"checkpoint {path} {problem}; delete it (or move it aside) to train this run "
+            "from scratch"
+        )
+    kept = set_aside(path)
+    print(
+        f"warning: checkpoint {path} {problem}; kept as {kept.name}, training the run from scratch",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+# ----------------------------------------------------------------------------- progress
+
+
+class _Progress:
+    """One tqdm bar per run on stderr: the phase while there is no epoch to count, then one
+    step per epoch (total: the most epochs the run can train). Quiet when ``enabled`` is
+    False or stderr is not a terminal; costs nothing per epoch worth measuring."""
+
+    def __init__(self, cfg: RunConfig, enabled: bool) -> None:
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                desc=f"{cfg.problem} {cfg.method} tau={cfg.budget} seed={cfg.seed}",
+                total=cfg.fixed_epochs,
+                unit="ep",
+                file=sys.stderr,
+                disable=None,  # quiet when stderr is not a terminal
+                leave=False,
             )
-            for i in range(0, len(x_train), cfg.batch_size)
-        ]
-        phase = learner.phase
-        loss = learner.epoch(batches)
-        rng = torch.get_rng_state()  # evaluation draws no random numbers, but keep it exact
-        curves["train_loss"].append(loss)
-        curves["phase"].append({"warmup": 0, "sparsify": 1}.get(phase, 2))
-        for split in ("train", "val", "test"):
-            curves[f"{split}_error"].append(
-                task.error(model, data.points[split], data.targets[split])
-            )
-        torch.set_rng_state(rng)
-        best = _better(best, curves, model)
-        state = {
-            "learner": learner.state_dict(),
-            "curves": curves,
-            "elapsed": elapsed + time.perf_counter() - start,
-            "best": best,
-        }
-        torch.save(state, ckpt.with_suffix(".tmp"))
-        ckpt.with_suffix(".tmp").replace(ckpt)
-        trained += 1
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(phase=phase, val=f"{curves['val_error'][-1]:.4f}")
-        if stop_after is not None and trained >= stop_after and not learner.done:
-            if bar is not None:
-                bar.close()
-            return None
-    if bar is not None:
-        bar.close()
-    wall = elapsed + time.perf_counter() - start
-    return _finish(cfg, folder, task, model, learner, data, curves, wall, best)
+
+    def phase(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
+
+    def training(self, done: int) -> None:
+        """Training starts (``done`` epochs already trained, from a checkpoint)."""
+        if self.bar is not None:
+            self.bar.n = done
+            self.bar.set_postfix_str(f"resumed at epoch {done}" if done else "training")
+
+    def epoch(self, phase: str, val: float) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(phase=phase, val=f"{val:.4f}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _better(best: dict | None, curves: dict, model: torch.nn.Module) -> dict | None:

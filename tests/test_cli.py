@@ -1,13 +1,22 @@
-"""The command line: demo writes a decodable GIF and summary; bench prints its JSON."""
+"""The command line: demo writes a decodable GIF and summary; bench prints its JSON; the
+parser builds without Warp; Warp is quiet unless --verbose; errors of the user's environment
+are one line (exit 2) while bugs keep their traceback. The table of user mistakes is in
+test_user_mistakes.py."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import subprocess
+import sys
 
 import imageio.v3 as iio
 import numpy as np
+import pytest
 
-from softsense.cli import main
+from softsense import cli
+from softsense.cli import build_parser, main
 
 
 def test_demo_writes_gif_and_summary(tmp_path, capsys):
@@ -159,3 +168,167 @@ def test_simulate_colours_by_a_strain_channel(tmp_path, capsys):
     assert red > 5 and blue > 5
     assert main(["simulate", "arm2d", "--steps", "5", "--color", "temperature"]) == 2
     assert "unknown colour field 'temperature'" in capsys.readouterr().err
+
+
+def _run(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def test_building_the_parser_and_help_import_neither_warp_nor_torch():
+    code = (
+        "import sys\n"
+        "from softsense.cli import build_parser, main\n"
+        "build_parser()\n"
+        "for argv in (['--help'], ['experiment', '--help'], ['data', 'generate', '--help'],\n"
+        "             ['pick', '--help'], ['bench', 'sim', '--help'], ['demo', '--res', '1']):\n"
+        "    main(argv)\n"
+        "heavy = [m for m in ('warp', 'torch', 'zarr', 'softsense.robots', 'softsense.sim')\n"
+        "         if m in sys.modules]\n"
+        "print('heavy:', heavy)\n"
+    )
+    r = _run(code)
+    assert r.returncode == 0, r.stderr
+    assert "heavy: []" in r.stdout, r.stdout[-500:]
+    assert "softsense experiment" in r.stdout  # the help texts were printed
+
+
+def test_help_texts_name_what_the_real_lists_hold():
+    from softsense import cli_args
+    from softsense.experiments.config import METHODS
+    from softsense.robots.library import ROBOTS
+    from softsense.sim import warp_config
+
+    assert cli_args.ROBOT_NAMES == tuple(ROBOTS)
+    assert cli_args.METHOD_NAMES == tuple(METHODS)
+    assert cli_args.VERBOSE_ENV == warp_config.VERBOSE_ENV
+
+
+def _parsers(parser):
+    yield parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                yield from _parsers(sub)
+
+
+def test_no_parser_accepts_abbreviations():
+    parsers = list(_parsers(build_parser()))
+    assert len(parsers) >= 15  # top level, every command and every nested command
+    assert all(p.allow_abbrev is False for p in parsers)
+
+
+LIBRARY_SIM = (
+    "from softsense.robots import make_robot\n"
+    "from softsense.sim import as_actuation, rollout\n"
+    "r = make_robot('arm2d')\n"
+    "model, state = r.finalize()\n"
+    "final = rollout(model, state, as_actuation(model, r.periodic_actuation(3, model.dt)))\n"
+    "print('simulated', final.x.numpy().shape)\n"
+)
+
+
+def _warp_lines(text: str) -> list[str]:
+    return [line for line in text.splitlines() if "Warp" in line or line.startswith("Module ")]
+
+
+def test_library_use_is_quiet_unless_verbose():
+    quiet = _run(LIBRARY_SIM, {"SOFTSENSE_VERBOSE": ""})
+    assert quiet.returncode == 0, quiet.stderr
+    assert "simulated" in quiet.stdout
+    assert _warp_lines(quiet.stdout + quiet.stderr) == []
+    loud = _run(LIBRARY_SIM, {"SOFTSENSE_VERBOSE": "1"})
+    assert loud.returncode == 0, loud.stderr
+    assert any("initialized" in line for line in _warp_lines(loud.stdout + loud.stderr))
+    assert any(line.startswith("Module ") for line in (loud.stdout + loud.stderr).splitlines())
+
+
+def test_cli_is_quiet_unless_verbose(tmp_path):
+    def simulate(*flags: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "softsense.cli", *flags, "simulate", "arm2d", "--steps", "3"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=tmp_path,
+            env={**os.environ, "SOFTSENSE_VERBOSE": ""},
+        )
+
+    quiet = simulate()
+    assert quiet.returncode == 0, quiet.stderr
+    assert _warp_lines(quiet.stdout + quiet.stderr) == []
+    loud = simulate("--verbose")
+    assert loud.returncode == 0, loud.stderr
+    assert any("initialized" in line for line in _warp_lines(loud.stdout + loud.stderr))
+    assert (tmp_path / "run.gif").exists()
+
+
+def test_warp_keeps_other_init_messages(monkeypatch, capfd):
+    """Only the known missing-driver warning is filtered out of what wp.init() prints."""
+    from softsense.sim import warp_config
+
+    class FakeWarp:
+        def init(self):
+            os.write(2, b"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. x\n")
+            os.write(2, b"Warp CUDA error: something else\n")
+
+    capfd.readouterr()
+    warp_config._init_without_driver_warning(FakeWarp())
+    err = capfd.readouterr().err
+    assert err == "Warp CUDA error: something else\n"
+
+
+@pytest.mark.parametrize(
+    "error, code",
+    [
+        (MemoryError(), 2),
+        (OSError(28, "No space left on device", "out/x.zarr"), 2),
+        (PermissionError(13, "Permission denied", "out/run.gif"), 2),
+    ],
+    ids=["memory", "disk-full", "permission"],
+)
+def test_environment_failures_are_one_line(monkeypatch, capsys, error, code):
+    def fail(args):
+        raise error
+
+    monkeypatch.setattr(cli, "cmd_robots", fail)
+    assert main(["robots"]) == code
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("softsense: error: ")
+    if isinstance(error, OSError):
+        assert error.filename in err[0] and error.strerror in err[0]
+
+
+@pytest.mark.parametrize(
+    "error",
+    [RuntimeError("a bug"), OSError("no path: a bug"), KeyError("x")],
+    ids=["runtime", "oserror-without-path", "keyerror"],
+)
+def test_a_bug_keeps_its_traceback(monkeypatch, error):
+    def fail(args):
+        raise error
+
+    monkeypatch.setattr(cli, "cmd_robots", fail)
+    with pytest.raises(type(error)):
+        main(["robots"])
+
+
+def test_multiline_value_error_becomes_one_line(monkeypatch, capsys):
+    def fail(args):
+        raise ValueError("first line\n  second line")
+
+    monkeypatch.setattr(cli, "cmd_robots", fail)
+    assert main(["robots"]) == 2
+    assert capsys.readouterr().err == "softsense: error: first line second line\n"
+
+
+def test_help_and_version_exit_0(capsys):
+    assert main(["--help"]) == 0
+    assert "--verbose" in capsys.readouterr().out
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.startswith("softsense ")

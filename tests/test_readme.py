@@ -19,7 +19,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCUMENTS = [ROOT / "README.md", ROOT / "docs" / "data.md", ROOT / "examples/robots/README.md"]
+# Every user-facing Markdown file: a python block added to any of them is run too.
+DOCUMENTS = [
+    ROOT / "README.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+    *sorted((ROOT / "examples").rglob("*.md")),
+]
 CONTINUES = "# continues the block above"
 TIMEOUT_S = 300  # one session; the README's blocks take seconds each (small sizes on purpose)
 
@@ -74,7 +79,7 @@ def test_the_documents_have_python_blocks_and_the_readme_chains_its_simulator_bl
     readme = sessions(ROOT / "README.md")
     # The simulator's blocks (build, gradient, torch bridge) are one session, in that order.
     assert any(len(s) == 3 for s in readme), [[first for first, _ in s] for s in readme]
-    for doc in DOCUMENTS:
+    for doc in [ROOT / "docs" / "data.md", ROOT / "examples" / "robots" / "README.md"]:
         assert python_blocks(doc), f"{doc} has no ```python block"
 
 

@@ -12,20 +12,50 @@ Example::
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..sim import ModelBuilder
-from ..sim.model import MATERIALS
+from ..sim.model import (
+    ACTUATION_STRENGTH_RANGE,
+    DENSITY_RANGE,
+    E_RANGE,
+    MATERIALS,
+    MAX_AMPLITUDE,
+    NU_RANGE,
+    check_range,
+)
 from .shapes import Shape
+
+
+def check_amplitude(amplitude: float) -> float:
+    """``amplitude`` as a float if finite with ``|amplitude| <= MAX_AMPLITUDE`` (1, in units
+    of actuation_strength; see `softsense.sim.model.MAX_AMPLITUDE`), else ``ValueError``."""
+    return check_range("amplitude", amplitude, (-MAX_AMPLITUDE, MAX_AMPLITUDE))
+
+
+def check_frequency(frequency: float) -> float:
+    """``frequency`` (Hz) as a float if finite and > 0, else ``ValueError``."""
+    try:
+        f = float(frequency)
+    except (TypeError, ValueError):
+        raise ValueError(f"frequency must be a number (Hz), got {frequency!r}") from None
+    if not (f > 0 and math.isfinite(f)):
+        raise ValueError(f"frequency must be a finite number > 0 Hz, got {frequency!r}")
+    return f
 
 
 @dataclass(frozen=True)
 class Material:
     """Elastic material: Young's modulus ``E`` (Pa), Poisson ratio ``nu``, ``density``
-    (kg/m^3) and constitutive ``model`` ("fixed_corotated" or "neo_hookean")."""
+    (kg/m^3) and constitutive ``model`` ("fixed_corotated" or "neo_hookean").
+
+    Each value must lie in its admitted range (`softsense.sim.model.E_RANGE` = [1, 1e12] Pa,
+    `NU_RANGE` = [-0.999, 0.4999], `DENSITY_RANGE` = [0.1, 1e5] kg/m^3; the reasons are given
+    there); a value outside raises ``ValueError`` with the range."""
 
     E: float = 5.0e4
     nu: float = 0.3
@@ -33,12 +63,11 @@ class Material:
     model: str = "fixed_corotated"
 
     def __post_init__(self) -> None:
-        if not self.E > 0:
-            raise ValueError(f"Material E must be > 0 Pa, got {self.E}")
-        if not -1 < self.nu < 0.5:
+        check_range("Material E", self.E, E_RANGE, "Pa")
+        if not -1 < self.nu < 0.5:  # the physical range first, then the numerical margin
             raise ValueError(f"Material nu must lie in (-1, 0.5), got {self.nu}")
-        if not self.density > 0:
-            raise ValueError(f"Material density must be > 0 kg/m^3, got {self.density}")
+        check_range("Material nu", self.nu, NU_RANGE)
+        check_range("Material density", self.density, DENSITY_RANGE, "kg/m^3")
         if self.model not in MATERIALS:
             raise ValueError(
                 f"Material model must be one of {sorted(MATERIALS)}, got {self.model!r}"
@@ -117,9 +146,13 @@ class Robot:
     def periodic_actuation(
         self, steps: int, dt: float, amplitude: float | None = None, frequency: float | None = None
     ) -> np.ndarray:
-        """Default open-loop actuation a_g(t) = A sin(2 pi f t + phase_g), shape (steps, G)."""
-        A = self.amplitude if amplitude is None else amplitude
-        f = self.frequency if frequency is None else frequency
+        """Default open-loop actuation a_g(t) = A sin(2 pi f t + phase_g), shape (steps, G).
+
+        Raises ``ValueError`` for an ``amplitude`` outside [-MAX_AMPLITUDE, MAX_AMPLITUDE]
+        (see `softsense.sim.model.MAX_AMPLITUDE`) or a ``frequency`` that is not > 0 and
+        finite."""
+        A = check_amplitude(self.amplitude if amplitude is None else amplitude)
+        f = check_frequency(self.frequency if frequency is None else frequency)
         phases = np.zeros(self.num_groups) if self.phases is None else np.asarray(self.phases)
         t = np.arange(steps)[:, None] * dt
         return A * np.sin(2 * np.pi * f * t + phases[None, : self.num_groups])
@@ -217,12 +250,15 @@ class RobotBuilder:
     ) -> None:
         if dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim}")
-        if not spacing > 0:
-            raise ValueError(f"spacing must be > 0 m, got {spacing}")
+        if not (spacing > 0 and math.isfinite(spacing)):
+            raise ValueError(f"spacing must be a finite length > 0 m, got {spacing}")
         self.name, self.dim, self.spacing = name, dim, float(spacing)
         self.material = material or Material()
-        self.frequency, self.amplitude = float(frequency), float(amplitude)
-        self.actuation_strength = float(actuation_strength)
+        self.frequency = check_frequency(frequency)
+        self.amplitude = check_amplitude(amplitude)
+        self.actuation_strength = check_range(
+            "actuation_strength", actuation_strength, ACTUATION_STRENGTH_RANGE, "Pa"
+        )
         self.regions: list[Region] = []
         self.phases: list[float] = []
 

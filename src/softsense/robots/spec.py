@@ -9,16 +9,16 @@ Spec format (TOML shown; YAML uses the same keys and nesting)::
     name = "starfish"           # required, non-empty string
     dim = 2                     # required, 2 or 3
     spacing = 0.00390625        # required, particle lattice spacing (m), > 0
-    frequency = 2.0             # optional (Hz), default 2.0
-    amplitude = 0.5             # optional, default 0.5 (times actuation_strength)
-    actuation_strength = 2.0e4  # optional (Pa), default 2e4
+    frequency = 2.0             # optional (Hz), > 0, default 2.0
+    amplitude = 0.5             # optional, in [-1, 1], default 0.5 (times actuation_strength)
+    actuation_strength = 2.0e4  # optional (Pa), in (0, 1e12], default 2e4
     phases = [0]                # optional, one per actuator group, in DEGREES (default 0)
     meta = { author = "me" }    # optional free-form table, copied to Robot.meta
 
     [material]                  # optional robot-wide material; every key optional
-    E = 5.0e4                   # Young's modulus (Pa), > 0
-    nu = 0.3                    # Poisson ratio, in (-1, 0.5)
-    density = 1000.0            # kg/m^3, > 0
+    E = 5.0e4                   # Young's modulus (Pa), in [1, 1e12]
+    nu = 0.3                    # Poisson ratio, in (-1, 0.5), precisely [-0.999, 0.4999]
+    density = 1000.0            # kg/m^3, in [0.1, 1e5]
     model = "fixed_corotated"   # or "neo_hookean"
 
     [[regions]]                 # at least one; later regions paint over earlier ones
@@ -57,8 +57,15 @@ region; they assign ``group``/``fiber``/``material``/``clamped`` to the particle
 that fall inside them, without adding particles outside it (the region's shape is intersected
 with the union of all earlier regions, see `Intersection`).
 
+The physical ranges are those of `softsense.sim.model` (`E_RANGE`, `NU_RANGE`,
+`DENSITY_RANGE`, `ACTUATION_STRENGTH_RANGE`, `MAX_AMPLITUDE`; the reasons are given there), so
+a spec that loads also builds a simulation whose numbers fit float32.
+
 Every invalid spec raises `RobotSpecError` (a `ValueError`) whose message starts with the path
-of the offending field, e.g. ``regions[2].shape.radius: must be > 0, got -1``.
+of the offending field, e.g. ``regions[2].shape.radius: must be > 0, got -1``. A file larger
+than `MAX_SPEC_BYTES` (1 MiB), one that is not UTF-8, nested too deeply, or holding more than
+`MAX_SPEC_VALUES` values (e.g. a YAML alias bomb) is refused, with the file named, before
+anything is built.
 """
 
 from __future__ import annotations
@@ -76,7 +83,14 @@ from typing import Any
 
 import numpy as np
 
-from ..sim.model import MATERIALS
+from ..sim.model import (
+    ACTUATION_STRENGTH_RANGE,
+    DENSITY_RANGE,
+    E_RANGE,
+    MATERIALS,
+    MAX_AMPLITUDE,
+    NU_RANGE,
+)
 from .builder import Material, Robot, RobotBuilder
 from .shapes import Ball, Box, Polygon, Rotated, Shape, TriangleMesh, Union, rotation_matrix
 
@@ -93,6 +107,14 @@ __all__ = [
 
 #: Refuse specs whose sampling lattice would exceed this many points (a typo in `spacing`).
 MAX_LATTICE_POINTS = 20_000_000
+#: Largest spec file read (bytes). A hand-written spec is a few kB, and a polygon of 10^4
+#: vertices about 300 kB; the cap keeps a stray multi-megabyte file from tying up the parser
+#: (PyYAML needs minutes for 50 MB). Meshes live in their own files and do not count.
+MAX_SPEC_BYTES = 1 << 20
+#: Largest number of values (numbers, strings, lists, tables) a parsed spec may hold, counting
+#: each use of a YAML alias again: the robot is built by walking them, so a few lines of
+#: nested aliases (a "billion laughs") must not expand to 10^9.
+MAX_SPEC_VALUES = 1_000_000
 
 SHAPE_TYPES = ("box", "ball", "polygon", "mesh")
 _TOP_REQUIRED = ("name", "dim", "spacing", "regions")
@@ -312,37 +334,96 @@ def _yaml_loader():
     return yaml, SpecLoader
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _read_text(path: Path) -> str:
+    """The file's text: at most `MAX_SPEC_BYTES`, UTF-8 (a leading BOM is dropped)."""
+    size = path.stat().st_size
+    if size > MAX_SPEC_BYTES:
+        raise RobotSpecError(
+            "",
+            f"{path}: the spec file is {size:,} bytes, above the {MAX_SPEC_BYTES:,}-byte "
+            "(1 MiB) limit for spec files: is it the right file? (put meshes in their own "
+            "files)",
+        )
+    with open(path, "rb") as fh:
+        raw = fh.read(MAX_SPEC_BYTES + 1)
+    if len(raw) > MAX_SPEC_BYTES:  # grew since stat
+        raise RobotSpecError("", f"{path}: the spec file is above the 1 MiB limit")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise RobotSpecError(
+            "",
+            f"{path}: not UTF-8 text: byte 0x{raw[e.start]:02x} at byte offset {e.start} "
+            f"(line {line}) cannot be decoded ({e.reason}); save the spec as UTF-8",
+        ) from None
+
+
+def _count_values(data: Any, path: Path) -> None:
+    """Refuse a parsed spec with more than `MAX_SPEC_VALUES` values (aliases counted per
+    use), walking it without recursion."""
+    todo, seen = [data], 0
+    while todo:
+        v = todo.pop()
+        seen += 1
+        if seen > MAX_SPEC_VALUES:
+            raise RobotSpecError(
+                "",
+                f"{path}: the spec holds more than {MAX_SPEC_VALUES:,} values (counting each "
+                "use of a YAML alias): refusing to expand it",
+            )
+        if isinstance(v, Mapping):
+            todo.extend(v.values())
+        elif isinstance(v, list):
+            todo.extend(v)
+
+
 def read_robot_spec(path: str | Path) -> dict:
     """Parse a spec file into a dict (by extension: ``.toml``, ``.yaml`` or ``.yml``), without
-    validating it. Raises `RobotSpecError` for an unknown extension or a syntax error and
-    `FileNotFoundError` when the file does not exist."""
+    validating it.
+
+    Raises:
+        RobotSpecError: an unknown extension, a file above `MAX_SPEC_BYTES`, text that is not
+            UTF-8 (the message gives the byte offset), a syntax error, nesting too deep for
+            the parser, more than `MAX_SPEC_VALUES` values, or a top level that is not a table.
+        FileNotFoundError: the file does not exist.
+    """
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in (".toml", ".yaml", ".yml"):
         raise RobotSpecError(
             "", f"{path}: unknown spec file type {ext!r} (expected .toml, .yaml or .yml)"
         )
-    if ext == ".toml":
-        if sys.version_info >= (3, 11):
-            import tomllib
-        else:  # pragma: no cover - Python 3.10
-            import tomli as tomllib
-        with open(path, "rb") as fh:
+    text = _read_text(path)
+    try:
+        if ext == ".toml":
+            if sys.version_info >= (3, 11):
+                import tomllib
+            else:  # pragma: no cover - Python 3.10
+                import tomli as tomllib
             try:
-                data = tomllib.load(fh)
+                data = tomllib.loads(text)
             except tomllib.TOMLDecodeError as e:
-                raise RobotSpecError("", f"{path}: invalid TOML: {e}") from e
-    else:
-        yaml, loader = _yaml_loader()
-        with open(path, encoding="utf-8") as fh:
+                raise RobotSpecError("", f"{path}: invalid TOML: {_one_line(e)}") from e
+        else:
+            yaml, loader = _yaml_loader()
             try:
-                data = yaml.load(fh, Loader=loader)  # noqa: S506 - a SafeLoader subclass
+                data = yaml.load(text, Loader=loader)  # noqa: S506 - a SafeLoader subclass
             except yaml.YAMLError as e:
-                raise RobotSpecError("", f"{path}: invalid YAML: {e}") from e
+                raise RobotSpecError("", f"{path}: invalid YAML: {_one_line(e)}") from e
+    except RecursionError:
+        raise RobotSpecError(
+            "", f"{path}: the spec is nested too deeply for the {ext[1:].upper()} parser"
+        ) from None
     if not isinstance(data, Mapping):
         raise RobotSpecError(
             "", f"{path}: the top level must be a table/mapping, got {type(data).__name__}"
         )
+    _count_values(data, path)
     return dict(data)
 
 
@@ -434,6 +515,15 @@ def _list(v: Any, path: str) -> list:
     return list(v)
 
 
+def _in_range(v: Any, path: str, bounds: tuple[float, float], what: str) -> float:
+    """A number within ``bounds`` (inclusive); ``what`` names the quantity and its unit."""
+    x = _number(v, path)
+    lo, hi = bounds
+    if not lo <= x <= hi:
+        raise RobotSpecError(path, f"must lie in [{lo:g}, {hi:g}] {what}, got {v}")
+    return x
+
+
 def _vector(v: Any, path: str, n: int) -> np.ndarray:
     items = _list(v, path)
     if len(items) != n:
@@ -446,14 +536,19 @@ def _material(v: Any, path: str, base: Material) -> Material:
     _check_keys(t, path, (), _MATERIAL_KEYS)
     kw = dict(E=base.E, nu=base.nu, density=base.density, model=base.model)
     if "E" in t:
-        kw["E"] = _number(t["E"], _key(path, "E"), positive=True)
+        kw["E"] = _in_range(t["E"], _key(path, "E"), E_RANGE, "Pa (Young's modulus)")
     if "nu" in t:
         nu = _number(t["nu"], _key(path, "nu"))
         if not -1 < nu < 0.5:
             raise RobotSpecError(_key(path, "nu"), f"must lie in (-1, 0.5), got {t['nu']}")
-        kw["nu"] = nu
+        kw["nu"] = _in_range(
+            nu,
+            _key(path, "nu"),
+            NU_RANGE,
+            "(the Poisson ratio's range (-1, 0.5) less the margin float32 needs)",
+        )
     if "density" in t:
-        kw["density"] = _number(t["density"], _key(path, "density"), positive=True)
+        kw["density"] = _in_range(t["density"], _key(path, "density"), DENSITY_RANGE, "kg/m^3")
     if "model" in t:
         model = t["model"]
         if not isinstance(model, str) or model not in MATERIALS:
@@ -594,9 +689,20 @@ def robot_from_spec(spec: Mapping[str, Any], base_dir: Path | None = None) -> Ro
         raise RobotSpecError("dim", f"must be 2 or 3, got {dim}")
     spacing = _number(top["spacing"], "spacing", positive=True)
     opts = dict(frequency=2.0, amplitude=0.5, actuation_strength=2.0e4)
-    for k in opts:
-        if k in top:
-            opts[k] = _number(top[k], k, positive=(k != "amplitude"))
+    if "frequency" in top:
+        opts["frequency"] = _number(top["frequency"], "frequency", positive=True)
+    if "amplitude" in top:
+        opts["amplitude"] = _in_range(
+            top["amplitude"],
+            "amplitude",
+            (-MAX_AMPLITUDE, MAX_AMPLITUDE),
+            "(times actuation_strength)",
+        )
+    if "actuation_strength" in top:
+        opts["actuation_strength"] = _number(
+            top["actuation_strength"], "actuation_strength", positive=True
+        )
+        _in_range(opts["actuation_strength"], "actuation_strength", ACTUATION_STRENGTH_RANGE, "Pa")
     material = _material(top.get("material", {}), "material", Material())
     meta = _table(top.get("meta", {}), "meta")
 

@@ -15,7 +15,20 @@ from collections.abc import Sequence
 import numpy as np
 import warp as wp
 
-from .model import CFL, MATERIALS, Model, max_stable_dt, wave_speed
+from .model import (
+    ACTUATION_STRENGTH_RANGE,
+    CFL,
+    DENSITY_RANGE,
+    E_RANGE,
+    MATERIALS,
+    MAX_GRAVITY_NUMBER,
+    NU_RANGE,
+    Model,
+    check_range,
+    max_stable_dt,
+    wave_speed,
+    working_range,
+)
 from .state import State, make_state
 from .types import numpy_dtype, scalar_type, vec_type
 
@@ -45,7 +58,15 @@ class ModelBuilder:
         bound: wall thickness in grid nodes (>= 3 keeps every stencil inside the grid).
         ground_height: height of the ground plane (m); default ``bound * dx``.
         friction: Coulomb coefficient of the ground, ``>= 0``; ``math.inf`` is sticky.
-        actuation_strength: active stress (Pa) produced by an actuation value of 1.
+        actuation_strength: active stress (Pa) produced by an actuation value of 1, in
+            `ACTUATION_STRENGTH_RANGE` ([0, 1e12] Pa).
+
+    Every value is checked when given, and the particles and the derived step quantities in
+    `finalize`: materials within `E_RANGE`, `NU_RANGE` and `DENSITY_RANGE`, the time step
+    against the elastic (CFL) bound and against gravity (`MAX_GRAVITY_NUMBER`), and every
+    derived scalar of the kernels within the precision's `working_range` (see
+    ``softsense/sim/model.py`` for why each bound is what it is). A value out of range raises
+    ``ValueError`` with the allowed range.
     """
 
     def __init__(
@@ -64,8 +85,10 @@ class ModelBuilder:
             raise ValueError(f"dim must be 2 or 3, got {dim}")
         if int(res) < 8:
             raise ValueError(f"res (grid nodes per axis) must be >= 8, got {res}")
-        if not domain_size > 0:
-            raise ValueError(f"domain_size must be > 0 m, got {domain_size}")
+        if not (domain_size > 0 and math.isfinite(domain_size)):
+            raise ValueError(f"domain_size must be a finite length > 0 m, got {domain_size}")
+        if dt is not None and not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a finite positive time step in seconds, got {dt}")
         if int(bound) < 3:
             raise ValueError(f"bound must be >= 3 grid nodes, got {bound}")
         self.dim = dim
@@ -75,12 +98,18 @@ class ModelBuilder:
         self.gravity = tuple(gravity) if gravity is not None else (0.0, -9.8) + (0.0,) * (dim - 2)
         if len(self.gravity) != dim:
             raise ValueError(f"gravity must have {dim} components, got {len(self.gravity)}")
+        if not all(math.isfinite(g) for g in self.gravity):
+            raise ValueError(f"gravity must be finite (m/s^2), got {self.gravity}")
         self.bound = int(bound)
         self.ground_height = self.bound * self.dx if ground_height is None else ground_height
+        if not math.isfinite(self.ground_height):
+            raise ValueError(f"ground_height must be finite (m), got {self.ground_height}")
         if not friction >= 0:
             raise ValueError(f"friction must be >= 0 (math.inf for sticky), got {friction}")
         self.friction = float(friction)
-        self.actuation_strength = float(actuation_strength)
+        self.actuation_strength = check_range(
+            "actuation_strength", actuation_strength, ACTUATION_STRENGTH_RANGE, "Pa"
+        )
         self._chunks: list[dict[str, np.ndarray]] = []
 
     @property
@@ -183,6 +212,8 @@ class ModelBuilder:
         dt_max = max_stable_dt(self.dx, p["E"], p["nu"], p["mass"], p["vol"])
         dt = 0.5 * dt_max if self.dt is None else float(self.dt)
         check_dt(dt, dt_max, self.dx, p)
+        check_gravity_step(dt, self.dx, self.gravity, given=self.dt is not None)
+        check_working_range(precision, self.dx, dt, p, self.gravity, self.actuation_strength)
         self._check_inside(p["x"])
 
         def rep(a: np.ndarray) -> np.ndarray:
@@ -264,9 +295,30 @@ def validate_particles(p: dict[str, np.ndarray], dim: int) -> None:
         if len(first):
             raise ValueError(f"{key} of particle {first[0]} is not finite")
     first_bad(~(p["E"] > 0), "E", "E > 0 Pa (Young's modulus)")
+    lo, hi = E_RANGE
+    first_bad(
+        ~((p["E"] >= lo) & (p["E"] <= hi)),
+        "E",
+        f"{lo:g} <= E <= {hi:g} Pa (Young's modulus; see softsense.sim.model.E_RANGE)",
+    )
     first_bad(~((p["nu"] > -1) & (p["nu"] < 0.5)), "nu", "-1 < nu < 0.5 (Poisson ratio)")
+    lo, hi = NU_RANGE
+    first_bad(
+        ~((p["nu"] >= lo) & (p["nu"] <= hi)),
+        "nu",
+        f"{lo:g} <= nu <= {hi:g} (Poisson ratio; nearer -1 or 0.5 the Lame parameters are "
+        "not accurate in float32)",
+    )
     first_bad(~(p["mass"] > 0), "mass", "mass > 0 kg (density > 0)")
     first_bad(~(p["vol"] > 0), "vol", "vol > 0")
+    density = p["mass"] / p["vol"]
+    lo, hi = DENSITY_RANGE
+    bad = np.nonzero(~((density >= lo * (1 - 1e-9)) & (density <= hi * (1 + 1e-9))))[0]
+    if len(bad):
+        raise ValueError(
+            f"density of particle {bad[0]} is {density[bad[0]]:g} kg/m^3; allowed range: "
+            f"{lo:g} <= density <= {hi:g} kg/m^3"
+        )
     first_bad(p["group"] < -1, "group", "-1 (passive) or a group index >= 0")
     first_bad(~np.isin(p["fixed"], (0, 1)), "fixed", "0 or 1")
 
@@ -283,3 +335,72 @@ def check_dt(dt: float, dt_max: float, dx: float, p: dict[str, np.ndarray]) -> N
             f"(CFL {CFL} * dx {dx:.4g} m / wave speed {c[i]:.4g} m/s of particle {i}, "
             f"E = {p['E'][i]:.4g} Pa); allowed range: 0 < dt <= {dt_max:.4g} s"
         )
+
+
+def check_gravity_step(dt: float, dx: float, gravity: Sequence[float], given: bool = False) -> None:
+    """Raise ``ValueError`` if ``|g| dt^2 / dx`` (the cells by which gravity alone adds to a
+    particle's displacement in each step) exceeds `MAX_GRAVITY_NUMBER`; ``given``: dt was the
+    caller's, not the default (only changes the advice)."""
+    g = math.sqrt(sum(float(c) ** 2 for c in gravity))
+    if g == 0:
+        return
+    number = g * dt * dt / dx
+    if number > MAX_GRAVITY_NUMBER:
+        dt_ok = math.sqrt(MAX_GRAVITY_NUMBER * dx / g)
+        why = (
+            "the given dt"
+            if given
+            else "the default dt follows the stiffest material's wave speed, so the material "
+            "is too soft or too heavy for this grid"
+        )
+        raise ValueError(
+            f"dt = {dt:.4g} s is too long for gravity {g:.4g} m/s^2 on this grid (dx "
+            f"{dx:.4g} m): |g| dt^2 = {number:.3g} cells, above {MAX_GRAVITY_NUMBER}, so a "
+            f"falling body outruns the step ({why}); allowed range: 0 < dt <= {dt_ok:.4g} s: "
+            "pass a smaller dt, a stiffer or lighter material, or a finer grid"
+        )
+
+
+def check_working_range(
+    precision: str,
+    dx: float,
+    dt: float,
+    p: dict[str, np.ndarray],
+    gravity: Sequence[float] = (),
+    actuation_strength: float = 0.0,
+) -> None:
+    """Raise ``ValueError`` if a scalar the step kernels compute with lies outside
+    `working_range` of ``precision`` (where float32 would overflow, or underflow and lose its
+    digits): dx, 1/dx, dt, the particle volumes and masses, the empty-node mass threshold, the
+    stress-to-momentum factor ``dt vol 4 / dx^2``, the Lame parameters, the non-zero gravity
+    components and the actuation strength."""
+    lo, hi = working_range(precision)
+    vol, mass = p["vol"], p["mass"]
+    E, nu = p["E"], p["nu"]
+    mu = E / (2.0 * (1.0 + nu))
+    lam = np.abs(E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)))
+    factor = dt * vol * 4.0 / (dx * dx)
+    values = [
+        ("dx (grid spacing)", "m", np.array([dx])),
+        ("1/dx", "1/m", np.array([1.0 / dx])),
+        ("dt", "s", np.array([dt])),
+        ("particle volume", "m^dim", vol),
+        ("particle mass", "kg", mass),
+        ("empty-node mass threshold (1e-9 of the lightest particle)", "kg", 1e-9 * mass),
+        ("dt vol 4 / dx^2", "s m^(dim-2)", factor),
+        ("Lame mu", "Pa", mu),
+        ("Lame lambda", "Pa", lam[lam > 0]),
+        ("gravity component", "m/s^2", np.abs([g for g in gravity if g != 0], dtype=float)),
+        ("actuation_strength", "Pa", np.array([actuation_strength] if actuation_strength else [])),
+    ]
+    for name, unit, a in values:
+        a = np.abs(np.asarray(a, np.float64))
+        if a.size == 0:
+            continue
+        for x in (float(a.min()), float(a.max())):
+            if not (lo <= x <= hi):
+                raise ValueError(
+                    f"{name} = {x:.4g} {unit} is outside the {precision} working range "
+                    f"[{lo:.3g}, {hi:.3g}], where the step kernels would overflow or lose "
+                    "their digits; check the units (metres, Pa, kg/m^3) or use float64"
+                )

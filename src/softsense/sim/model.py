@@ -24,6 +24,75 @@ MATERIALS = {"fixed_corotated": FIXED_COROTATED, "neo_hookean": NEO_HOOKEAN}
 #: deformation and active stress (measured: the demo scenes stay stable at 0.4).
 CFL = 0.4
 
+# ---------------------------------------------------------------------------------------------
+# Admitted ranges. Each is a physical limit and lies well inside float32, so the same ranges
+# hold for both precisions; `working_range` adds the precision's own limit for derived values.
+# ---------------------------------------------------------------------------------------------
+
+#: Young's modulus (Pa), inclusive. Above: 1e12 Pa is diamond's modulus, the stiffest solid
+#: known. With nu in `NU_RANGE` the kernel's Lame parameters stay below 1667 E = 1.7e15 Pa and
+#: the stress of a 100-fold stretch below 1e20 Pa, far from float32's 3.4e38; the product that
+#: matters in the step, E dt^2 / (density dx^2), is <= CFL^2 E / (lambda + 2 mu) <= 0.16 for
+#: every E (dt follows the wave speed), so no E in range makes it overflow or vanish. Below: 1 Pa is
+#: softer than the softest hydrogels (~10 Pa); such a body cannot carry its own weight, and
+#: its stable time step is so long that gravity alone moves it several cells per step (that
+#: part is checked on the scene by `MAX_GRAVITY_NUMBER`). E = 1e-300 would become 0 and
+#: E = 1e300 inf in float32.
+E_RANGE = (1.0, 1.0e12)
+#: Poisson ratio, inclusive; the physical range is the open interval (-1, 0.5). The margins
+#: keep 1 - 2 nu >= 2e-4 and 1 + nu >= 1e-3, so |lambda| = |E nu / ((1 + nu)(1 - 2 nu))| <= 1667 E
+#: and mu = E / (2 (1 + nu)) <= 500 E are finite and accurate in float32 (which cannot tell
+#: 0.49999999 from 0.5, where lambda is infinite).
+NU_RANGE = (-0.999, 0.4999)
+#: Mass density (kg/m^3), inclusive: from below the lightest aerogels (~1 kg/m^3) to above
+#: osmium (22.6e3 kg/m^3), the densest element.
+DENSITY_RANGE = (0.1, 1.0e5)
+#: Active stress (Pa) of an actuation value of 1, inclusive; 0 makes the actuators inert. An
+#: active stress above the stiffest solid's modulus means nothing physically.
+ACTUATION_STRENGTH_RANGE = (0.0, 1.0e12)
+#: Largest |amplitude| of the default periodic actuation, in units of actuation_strength.
+#: The simulator adds ``actuation * actuation_strength`` (Pa) to the stress along the fiber,
+#: so an actuation value is the fraction of the muscle's full strength it exerts, as the
+#: closed-loop controllers' values in (-1, 1) (tanh) are; the library robots use 0.5-0.6. A
+#: stronger muscle is a larger actuation_strength, not an amplitude above 1. (Measured: on a
+#: slab of E = 5e4 Pa with actuation_strength 2e4 Pa, amplitude 10 throws particles out of the
+#: domain within 8 steps; 1 simulates. An active stress far above the body's E still deforms
+#: it faster than a step resolves, and the solver then stops with a `SimulationError`.)
+MAX_AMPLITUDE = 1.0
+#: Largest ``|gravity| dt^2 / dx``: how far (in cells) gravity alone moves a particle per step,
+#: per step already taken. Measured on columns and blocks of soft material standing on the
+#: ground (res 32-128): every scene up to 0.09 simulated 3 s; above 0.11 tall columns left the
+#: domain within 30 steps. Only scenes of very soft or heavy materials on coarse grids come
+#: near it (E = 5e4 Pa, 1000 kg/m^3 at res 128 gives 3e-4).
+MAX_GRAVITY_NUMBER = 0.1
+
+
+def check_range(name: str, value: float, bounds: tuple[float, float], unit: str = "") -> float:
+    """``value`` as a float if it is finite and within ``bounds`` (inclusive); else raise
+    ``ValueError`` with the allowed range, e.g. ``E = 1e+300 Pa is out of range: allowed
+    1 <= E <= 1e+12 Pa``."""
+    lo, hi = bounds
+    u = f" {unit}" if unit else ""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not (math.isfinite(x) and lo <= x <= hi):
+        raise ValueError(
+            f"{name} = {value!r}{u} is out of range: allowed {lo:g} <= {name} <= {hi:g}{u}"
+        )
+    return x
+
+
+def working_range(precision: str) -> tuple[float, float]:
+    """``(lo, hi)``: magnitudes a derived scalar of the step (dx, dt, particle volume and mass,
+    the stress-to-momentum factor ``dt vol 4 / dx^2``, ...) may take in ``precision``: the
+    smallest normal number times 1e8 and the largest divided by 1e8, so that the products of
+    such a value with stresses, velocities and weights in the kernels neither overflow nor
+    sink below the normal range (where float32 loses all its digits)."""
+    info = np.finfo(np.float64 if precision == "float64" else np.float32)
+    return float(info.tiny) * 1e8, float(info.max) * 1e-8
+
 
 @dataclass
 class Model:

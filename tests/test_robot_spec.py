@@ -358,6 +358,72 @@ def test_bad_spec_files(tmp_path):
         load_robot_spec(tmp_path / "absent.toml")
 
 
+MINI_SPEC = {
+    "toml": 'name = "caf{}"\ndim = 2\nspacing = 0.01\n'
+    '[[regions]]\nshape = {{ type = "box", lo = [0, 0], hi = [0.1, 0.1] }}\n',
+    "yaml": 'name: "caf{}"\ndim: 2\nspacing: 0.01\n'
+    "regions:\n  - shape: {{type: box, lo: [0, 0], hi: [0.1, 0.1]}}\n",
+}
+
+
+@pytest.mark.parametrize("ext", ["toml", "yaml"])
+def test_spec_that_is_not_utf8_names_the_file_and_byte_offset(tmp_path, ext):
+    good = tmp_path / f"good.{ext}"
+    good.write_text(MINI_SPEC[ext].format("\u00e9"), encoding="utf-8")  # UTF-8 is fine
+    assert load_robot_spec(good).name == "caf\u00e9"
+    bad = tmp_path / f"latin1.{ext}"
+    bad.write_bytes(MINI_SPEC[ext].format("\u00e9").encode("latin-1"))  # e-acute = 0xe9
+    offset = bad.read_bytes().index(b"\xe9")
+    with pytest.raises(RobotSpecError) as e:
+        load_robot_spec(bad)
+    msg = str(e.value)
+    assert str(bad) in msg and f"byte offset {offset}" in msg and "0xe9" in msg
+    assert "line 1" in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("ext", ["toml", "yaml"])
+def test_spec_file_above_the_size_cap_is_refused_before_parsing(tmp_path, ext):
+    from softsense.robots.spec import MAX_SPEC_BYTES
+
+    path = tmp_path / f"huge.{ext}"
+    # A valid spec padded with a comment: parsing it would succeed, so only the cap refuses.
+    text = MINI_SPEC[ext].format("e") + "# " + "x" * MAX_SPEC_BYTES + "\n"
+    path.write_text(text)
+    with pytest.raises(RobotSpecError) as e:
+        load_robot_spec(path)
+    msg = str(e.value)
+    assert str(path) in msg and f"{len(text):,} bytes" in msg and "1 MiB" in msg
+    # Just under the cap it loads.
+    path.write_text(MINI_SPEC[ext].format("e") + "# " + "x" * (MAX_SPEC_BYTES // 2) + "\n")
+    assert load_robot_spec(path).name == "cafe"
+
+
+@pytest.mark.parametrize(
+    "name,text,match",
+    [
+        ("deep.toml", "name = " + "[" * 30000 + "]" * 30000 + "\n", "nested too deeply"),
+        ("deep.yaml", "name: " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply"),
+        ("deep40.toml", "meta = " + "[" * 40 + "]" * 40 + "\n", "nested deeper than 32 levels"),
+        (
+            "bomb.yaml",
+            "name: x\na: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n"
+            + "".join(
+                f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n" for p, c in zip("abcdef", "bcdefg")
+            )
+            + "meta: {x: *g}\n",
+            "more than 1,000,000 values",
+        ),
+    ],
+    ids=["toml-30000-deep", "yaml-5000-deep", "toml-40-deep-meta", "yaml-alias-bomb"],
+)
+def test_hostile_spec_structure_is_one_clean_error(tmp_path, name, text, match):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(RobotSpecError, match=match) as e:
+        read_robot_spec(path)
+    assert str(e.value).startswith(f"{path}: ") and "\n" not in str(e.value)
+
+
 # ---------------------------------------------------------------------------------------------
 # Meshes
 # ---------------------------------------------------------------------------------------------

@@ -63,9 +63,9 @@ a spec that loads also builds a simulation whose numbers fit float32.
 
 Every invalid spec raises `RobotSpecError` (a `ValueError`) whose message starts with the path
 of the offending field, e.g. ``regions[2].shape.radius: must be > 0, got -1``. A file larger
-than `MAX_SPEC_BYTES` (1 MiB), one that is not UTF-8, nested too deeply, or holding more than
-`MAX_SPEC_VALUES` values (e.g. a YAML alias bomb) is refused, with the file named, before
-anything is built.
+than `MAX_SPEC_BYTES` (1 MiB), one that is not UTF-8, nested deeper than `MAX_SPEC_DEPTH`, or
+holding more than `MAX_SPEC_VALUES` values (e.g. a YAML alias bomb) is refused, with the file
+named, before anything is built.
 """
 
 from __future__ import annotations
@@ -115,6 +115,9 @@ MAX_SPEC_BYTES = 1 << 20
 #: each use of a YAML alias again: the robot is built by walking them, so a few lines of
 #: nested aliases (a "billion laughs") must not expand to 10^9.
 MAX_SPEC_VALUES = 1_000_000
+#: Deepest nesting of lists and tables a spec may have (a polygon vertex sits at depth 6):
+#: deeper structures would break `repr` and `json` on `Robot.meta` long after loading.
+MAX_SPEC_DEPTH = 32
 
 SHAPE_TYPES = ("box", "ball", "polygon", "mesh")
 _TOP_REQUIRED = ("name", "dim", "spacing", "regions")
@@ -365,10 +368,10 @@ def _read_text(path: Path) -> str:
 
 def _count_values(data: Any, path: Path) -> None:
     """Refuse a parsed spec with more than `MAX_SPEC_VALUES` values (aliases counted per
-    use), walking it without recursion."""
-    todo, seen = [data], 0
+    use) or nested deeper than `MAX_SPEC_DEPTH`, walking it without recursion."""
+    todo, seen = [(data, 0)], 0
     while todo:
-        v = todo.pop()
+        v, depth = todo.pop()
         seen += 1
         if seen > MAX_SPEC_VALUES:
             raise RobotSpecError(
@@ -376,10 +379,13 @@ def _count_values(data: Any, path: Path) -> None:
                 f"{path}: the spec holds more than {MAX_SPEC_VALUES:,} values (counting each "
                 "use of a YAML alias): refusing to expand it",
             )
-        if isinstance(v, Mapping):
-            todo.extend(v.values())
-        elif isinstance(v, list):
-            todo.extend(v)
+        if isinstance(v, (Mapping, list)):
+            if depth >= MAX_SPEC_DEPTH:
+                raise RobotSpecError(
+                    "", f"{path}: lists and tables are nested deeper than {MAX_SPEC_DEPTH} levels"
+                )
+            items = v.values() if isinstance(v, Mapping) else v
+            todo.extend((x, depth + 1) for x in items)
 
 
 def read_robot_spec(path: str | Path) -> dict:
@@ -388,8 +394,9 @@ def read_robot_spec(path: str | Path) -> dict:
 
     Raises:
         RobotSpecError: an unknown extension, a file above `MAX_SPEC_BYTES`, text that is not
-            UTF-8 (the message gives the byte offset), a syntax error, nesting too deep for
-            the parser, more than `MAX_SPEC_VALUES` values, or a top level that is not a table.
+            UTF-8 (the message gives the byte offset), a syntax error, nesting deeper than
+            `MAX_SPEC_DEPTH`, more than `MAX_SPEC_VALUES` values, or a top level that is not
+            a table.
         FileNotFoundError: the file does not exist.
     """
     path = Path(path)

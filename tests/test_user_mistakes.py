@@ -287,7 +287,14 @@ CASES: dict[str, Case] = {
     "unknown-command": Case(["frobnicate"], "frobnicate"),
     # report
     "report-missing-folder": Case(["report", "{tmp}/nothing"], "nothing"),
-    "report-empty-folder": Case(["report", "{tmp}/folder"], "no finished runs", {"folder": None}),
+    "report-empty-folder": Case(["report", "{tmp}/folder"], "--out", {"folder": None}),
+    "report-a-file": Case(["report", "{tmp}/file.txt"], "file.txt", FILE),
+    "report-unfinished-run": Case(
+        ["report", "{tmp}/exp"],
+        "none finished",
+        {"exp/runs/biped2d/random/tau3/seed0": None},
+        owner="runs",
+    ),
 }
 if UNCREATABLE:  # Linux: nothing can be created in /proc, not even by root
     for name, args in {

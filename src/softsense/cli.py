@@ -766,20 +766,12 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .experiments.report import format_table, write_report
+    from .experiments.report import format_table, no_runs_message, write_report
     from .experiments.stats import load_runs
 
-    folder = Path(args.dir)
-    if not folder.is_dir():
-        raise ValueError(f"{folder} is not a folder (give an experiment's --out folder)")
-    records = load_runs(args.dir)
+    records = load_runs(args.dir) if Path(args.dir).is_dir() else []
     if not records:
-        if (folder / "metrics.json").exists() or (folder / "config.json").exists():
-            raise ValueError(
-                f"{folder} is one run's folder; give the experiment folder that holds runs/ "
-                "(softsense experiment --out)"
-            )
-        raise ValueError(f"{args.dir} holds no finished runs (run softsense experiment first)")
+        raise ValueError(no_runs_message(args.dir))
     path = write_report(args.dir)
     print(format_table(records))
     print(f"report: {path} (and {Path(path).with_suffix('.html')})")
@@ -956,23 +948,42 @@ def main(argv: list[str] | None = None) -> int:
     """Run one ``softsense`` command; returns the exit code.
 
     0: done. 2: a user mistake (bad argument, unusable path, settings too large for memory),
-    reported on one stderr line with nothing written. 141: stdout was closed by its reader
-    (``softsense ... | head``). Any other exception is a bug and keeps its traceback (exit 1).
+    reported on one stderr line before any work starts where it can be checked up front.
+    130: interrupted (Ctrl-C). 141: stdout was closed by its reader (``softsense ... | head``).
+    Any other exception is a bug and keeps its traceback (exit 1).
     """
     try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as e:  # --help, --version, or a parse error already printed on one line
-        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as e:  # --help, --version, or a parse error printed on one line
+            sys.stdout.flush()
+            return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        return _run(args)
+    except BrokenPipeError:
+        return stdout_broken()
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """``softsense: warning: MESSAGE`` (Python's default adds the file, line and source)."""
+    return f"softsense: warning: {one_line(str(message))}\n"
+
+
+def _run(args: argparse.Namespace) -> int:
+    import warnings
+
     previous = os.environ.get(VERBOSE_ENV)
     if args.verbose:
         os.environ[VERBOSE_ENV] = "1"  # read when softsense.sim is imported; workers inherit it
         _reconfigure_warp()
+    formatwarning = warnings.formatwarning
+    if not args.verbose:
+        warnings.formatwarning = _one_line_warning
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()
         return code
     except BrokenPipeError:
-        return stdout_broken()
+        raise
     except ValueError as e:  # bad input: say what was wrong, no traceback
         return _error(str(e))
     except MemoryError:
@@ -985,7 +996,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         where = e.filename if e.filename2 is None else f"{e.filename} -> {e.filename2}"
         return _error(f"{where}: {e.strerror or e}")
+    except KeyboardInterrupt:
+        print("softsense: interrupted", file=sys.stderr)
+        return 130
     finally:
+        warnings.formatwarning = formatwarning
         if args.verbose:
             if previous is None:
                 os.environ.pop(VERBOSE_ENV, None)

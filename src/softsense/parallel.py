@@ -1,13 +1,24 @@
-"""Scale-out helpers shared by data generation and experiment sweeps: Ray tasks and a spawn-
-based local process pool (Warp and torch are not fork-safe)."""
+"""Scale-out helpers shared by data generation and experiment sweeps: Ray tasks and spawn-
+based local process pools (Warp and torch are not fork-safe).
+
+Every local worker ends itself soon after its parent process dies, however the parent died
+(``kill -9`` included): see `exit_with_parent`. Ray tasks are Ray's business.
+"""
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.connection
+import os
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
+
+#: Exit status of a worker that ended itself because its parent died.
+ORPHAN_EXIT_CODE = 75
 
 
 def ray_results(address: str, fn: Callable, jobs: dict) -> Iterator[tuple[object, object]]:
@@ -42,7 +53,7 @@ def pool_results(workers: int, fn: Callable, jobs: dict) -> Iterator[tuple[objec
             yield key, fn(*args)
         return
     with _sigterm_unwinds():
-        pool = mp.get_context("spawn").Pool(workers)
+        pool = mp.get_context("spawn").Pool(workers, initializer=exit_with_parent)
         try:
             yield from pool.imap_unordered(_keyed, [(key, fn, args) for key, args in jobs.items()])
             pool.close()
@@ -51,6 +62,47 @@ def pool_results(workers: int, fn: Callable, jobs: dict) -> Iterator[tuple[objec
             raise
         finally:
             pool.join()
+
+
+def local_executor(workers: int) -> ProcessPoolExecutor:
+    """A `ProcessPoolExecutor` of ``workers`` spawned processes that end with their parent
+    (`exit_with_parent`); for callers that submit jobs and poll, e.g. to show progress."""
+    return ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=exit_with_parent
+    )
+
+
+def exit_with_parent(poll_s: float = 0.5) -> None:
+    """Pool initializer: a daemon thread ends this process (``os._exit``) once its parent has
+    died, within about ``poll_s`` seconds.
+
+    Why: a ``kill -9`` of the CLI used to leave its spawn workers (and, through them, the
+    multiprocessing resource tracker) running for minutes, still writing into the dataset store
+    or run folder the next command then resumed. The thread waits on the parent's sentinel
+    (`multiprocessing.parent_process`: a pipe the parent holds on POSIX, its process handle on
+    Windows), and on POSIX also checks that the parent pid has not changed (re-parenting), in
+    case the sentinel is not available. In a process that is not a multiprocessing child it
+    only watches the parent pid.
+    """
+    parent = mp.parent_process()
+    ppid = os.getppid()
+    sentinel = getattr(parent, "sentinel", None)
+
+    def watch() -> None:
+        while True:
+            if sentinel is not None:
+                try:
+                    if mp.connection.wait([sentinel], timeout=poll_s):
+                        break
+                except OSError:  # the sentinel cannot be waited on: fall back to the pid
+                    time.sleep(poll_s)
+            else:
+                time.sleep(poll_s)
+            if os.name == "posix" and os.getppid() != ppid:
+                break
+        os._exit(ORPHAN_EXIT_CODE)
+
+    threading.Thread(target=watch, name="softsense-exit-with-parent", daemon=True).start()
 
 
 def _keyed(job: tuple) -> tuple[object, object]:

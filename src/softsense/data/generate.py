@@ -6,19 +6,24 @@ optimisation iterations) runs in one worker, which writes its own items (one chu
 item, so writers never collide). The store is identical for any number of workers, and a run
 that is interrupted (Ctrl-C, kill -9, power loss) continues where it stopped when the same
 command is run again.
+
+Rerunning also repairs: every done item's checksum is checked first, and an item that fails it
+(a flipped byte, a truncated chunk) is regenerated -- for a motion restart, from its first bad or
+missing iteration on, since every later iteration builds on the earlier ones.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import sys
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict
 
+import numpy as np
 from tqdm import tqdm
 
 from .. import __version__
-from ..parallel import pool_results, ray_results
+from ..parallel import local_executor, pool_results, ray_results
 from ..robots import ROBOTS, make_robot
 from . import grasp, motion
 from .store import DatasetStore
@@ -77,14 +82,15 @@ def generate(
     store = DatasetStore.create_or_resume(
         out, kind, n, grasp.fields(prof), settings, grasp.dataset_meta(prof)
     )
-    done = store.done_mask()
-    todo = [i for i in range(n) if not done[i]]
+    valid = _recheck(store)
+    todo = [i for i in range(n) if not valid[i]]
+    initial = n - len(todo)
     if max_items is not None:
         todo = todo[:max_items]
     params = {i: grasp.item_params(kind, prof, seed, i) for i in todo}
     bar = tqdm(
         total=n,
-        initial=n - len([i for i in range(n) if not done[i]]),
+        initial=initial,
         desc=f"{kind} ({profile})",
         unit="sim",
         file=sys.stderr,
@@ -103,6 +109,19 @@ def generate(
     finally:
         bar.close()
     return store
+
+
+def _recheck(store: DatasetStore) -> np.ndarray:
+    """Check the checksum of every done item; the done flag of an item that fails is cleared
+    (so it is regenerated), with a note on stderr. Returns the (items,) mask of good items."""
+    valid, bad = store.recheck()
+    if bad:
+        print(
+            f"softsense: {len(bad)} done items of {store.path} fail their checksum or cannot be "
+            f"read (first: {bad[:5]}); regenerating them",
+            file=sys.stderr,
+        )
+    return valid
 
 
 def _generate_motion(
@@ -137,11 +156,12 @@ def _generate_motion(
         settings,
         motion.dataset_meta(robot, prof),
     )
-    done = store.done_mask().reshape(prof.restarts, prof.iterations)
-    todo = [r for r in range(prof.restarts) if not done[r].all()]
+    valid = _recheck(store).reshape(prof.restarts, prof.iterations)
+    todo = [r for r in range(prof.restarts) if not valid[r].all()]
     bar = tqdm(
         total=store.items,
-        initial=int(done.sum()),
+        # A restart resumes after its last good iteration of an unbroken run from the first.
+        initial=int(sum(np.cumprod(v).sum() for v in valid)),
         desc=f"motion {robot_name} ({profile})",
         unit="rollout",
         file=sys.stderr,
@@ -159,8 +179,8 @@ def _generate_motion(
         else:
             # Restarts are independent; each worker writes its own items (one chunk per item,
             # so no two processes ever write the same file).
-            ctx = mp.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            # Workers end themselves when this process dies (kill -9 included).
+            with local_executor(workers) as pool:
                 pending = [
                     pool.submit(motion.run_restart, store.path, robot_name, prof, seed, r)
                     for r in todo

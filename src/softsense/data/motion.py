@@ -154,7 +154,9 @@ def run_restart(
 ) -> int:
     """Run (or finish) restart ``restart``, writing its items into the store at ``path``.
 
-    Item index = restart * iterations + iteration. Returns the number of items written.
+    Item index = restart * iterations + iteration. Iterations already in the store are
+    replayed (their checksums checked first) and the rest computed. Returns the number of items
+    written.
     """
     wp.config.quiet = True
     wp.config.log_level = wp.LOG_WARNING
@@ -172,12 +174,15 @@ def run_restart(
     G = robot.num_groups
     weights = rng.normal(0.0, profile.init_scale, size=(G, BASIS + 1))
     search = BacktrackingAdam(weights, profile.lr)
-    done = store.done_mask()
     first = restart * profile.iterations
-    start = 0
-    for it in range(profile.iterations):  # resume after the last finished iteration
-        if done[first + it]:
-            start = it + 1
+    # Resume after the last of the unbroken run of good iterations from the first: only items
+    # that pass their checksum are replayed, and every iteration after the first bad or missing
+    # one is redone (it was computed from the state the bad one holds). Clearing their done
+    # flags first keeps a kill during the redo from leaving them marked done.
+    valid, _ = store.recheck(range(first, first + profile.iterations))
+    good = valid[first : first + profile.iterations]
+    start = profile.iterations if good.all() else int(np.argmin(good))
+    store.clear_done(range(first + start, first + profile.iterations))
     for it in range(start):  # replay the decisions of the finished iterations from the store
         search.update(
             float(store["loss"][first + it]),

@@ -1,48 +1,35 @@
-"""``softsense data verify``: schema, shapes, completeness, finiteness and checksums."""
+"""``softsense data verify``: attributes, schema, arrays, completeness, finiteness, checksums."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .store import SCHEMA_VERSION, DatasetError, item_checksum, open_dataset
+from .store import REPAIR_HINT, SCHEMA_VERSION, DatasetError, open_dataset
 
 
 def verify(path: str) -> dict:
     """Check a store without writing to it; returns a report, raises `DatasetError` listing
-    every problem found (missing arrays, wrong shapes, incomplete or corrupted items)."""
-    store = open_dataset(path)
+    every problem found (missing attributes, missing or unreadable arrays, wrong shapes,
+    incomplete or corrupted items), on one line."""
+    store = open_dataset(path)  # raises for a missing attribute (an unfinished creation)
     problems: list[str] = []
     version = store.group.attrs.get("schema", {}).get("version")
     if version != SCHEMA_VERSION:
         problems.append(f"schema version {version}, this softsense reads {SCHEMA_VERSION}")
-    names = list(store.fields)
-    for name in [*names, "done", "checksum"]:
-        if name not in store.group:
-            problems.append(f"array {name!r} is missing")
-    for name, f in store.fields.items():
-        if name in store.group:
-            arr = store.group[name]
-            want = (store.items, *f.shape)
-            if tuple(arr.shape) != want or str(arr.dtype) != f.dtype:
-                problems.append(
-                    f"array {name!r} is {arr.dtype}{tuple(arr.shape)}, "
-                    f"the schema says {f.dtype}{want}"
-                )
+    problems += store.array_problems().values()
     if problems:
-        raise DatasetError(f"{path}: " + "; ".join(problems))
+        raise DatasetError(f"{path}: " + "; ".join(problems) + f"; {REPAIR_HINT}")
+    names = list(store.fields)
     done = store.done_mask()
     missing = np.nonzero(~done)[0]
-    bad_sum, non_finite, unreadable = [], [], []
-    sums = store.group["checksum"]
+    found: dict[str, list[int]] = {"unreadable": [], "checksum mismatch": []}
+    non_finite = []
     for i in np.nonzero(done)[0]:
-        try:
-            item = {n: np.asarray(store.group[n][i]) for n in names}
-            stored = int(sums[i])
-        except Exception:
-            unreadable.append(int(i))
+        problem = store.item_problem(int(i))
+        if problem:
+            found[problem].append(int(i))
             continue
-        if item_checksum(item, names) != stored:
-            bad_sum.append(int(i))
+        item = store.read_item(int(i))
         if not all(np.all(np.isfinite(v)) for v in item.values() if v.dtype.kind == "f"):
             non_finite.append(int(i))
     if len(missing):
@@ -50,13 +37,11 @@ def verify(path: str) -> dict:
             f"{len(missing)} of {store.items} items not generated yet "
             f"(first: {missing[:5].tolist()}); rerun the generate command to finish"
         )
-    for what, idx in (
-        ("unreadable", unreadable),
-        ("checksum mismatch", bad_sum),
-        ("non-finite values", non_finite),
-    ):
+    for what, idx in (*found.items(), ("non-finite values", non_finite)):
         if idx:
             problems.append(f"{what} in {len(idx)} items (first: {idx[:5]})")
+    if found["unreadable"] or found["checksum mismatch"]:
+        problems.append(REPAIR_HINT)
     if problems:
         raise DatasetError(f"{path}: " + "; ".join(problems))
     return {

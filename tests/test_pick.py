@@ -397,3 +397,87 @@ def test_pick_cli_parses(tmp_path):
     assert args.func.__name__ == "cmd_pick"
     assert args.budget == 3 and args.out is None and args.port == 0
     assert args.exit_after_save is True and args.no_browser is True
+
+
+# ---------------------------------------------------------------------------------------------
+# Hostile requests (issue 15): each is a short 400/413, no traceback, and the server goes on.
+# ---------------------------------------------------------------------------------------------
+
+
+def _raw(port: int, request: bytes, timeout: float = 10.0) -> tuple[int, dict]:
+    """Send ``request`` bytes on a fresh loopback connection; (status, JSON body) of the
+    answer, read until the server closes or the answer's Content-Length is complete."""
+    with socket.create_connection(("127.0.0.1", port), timeout=timeout) as s:
+        s.sendall(request)
+        data = b""
+        while b"\r\n\r\n" not in data:
+            chunk = s.recv(65536)
+            if not chunk:
+                break
+            data += chunk
+        head, _, body = data.partition(b"\r\n\r\n")
+        lines = head.decode("latin-1").split("\r\n")
+        headers = dict(line.split(": ", 1) for line in lines[1:] if ": " in line)
+        n = int(headers.get("Content-Length", 0))
+        while len(body) < n:
+            chunk = s.recv(65536)
+            if not chunk:
+                break
+            body += chunk
+    return int(lines[0].split()[1]), json.loads(body)
+
+
+def _post_raw(port: int, body: bytes, length: int | str | None = None) -> bytes:
+    n = len(body) if length is None else length
+    return (
+        f"POST /save HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {n}\r\n\r\n"
+    ).encode() + body
+
+
+HOSTILE = [
+    ("5000-digit number", b'{"indices": [1' + b"1" * 5000 + b", 2, 3]}", None, 400),
+    ("30000-deep arrays", b"[" * 30000 + b"]" * 30000, None, 400),
+    ("10000-deep objects", b'{"a":' * 10000 + b"1" + b"}" * 10000, None, 400),
+    ("bad UTF-8", b'{"indices": "\xff\xfe"}', None, 400),
+    ("huge exponent", b'{"indices": [1e999999, 2, 3]}', None, 400),
+    ("body above the cap", b"", 10**9, 413),
+    ("5000-digit Content-Length", b"", "9" * 5000, 413),
+    ("negative Content-Length", b"", -5, 400),
+]
+
+
+def test_hostile_posts_are_answered_and_the_server_keeps_serving(tmp_path, capfd):
+    out = tmp_path / "picked.json"
+    with serve_picker(ROBOT, BUDGET, out, motion_s=0) as server:
+        for name, body, length, status in HOSTILE:
+            code, answer = _raw(server.port, _post_raw(server.port, body, length))
+            assert code == status, name
+            assert answer["ok"] is False and len(answer["error"]) <= 200, name
+            # Still serving: the page answers after each.
+            assert urllib.request.urlopen(server.url, timeout=10).status == 200, name
+        assert not out.exists()
+        answer = json.loads(_post(server.url, {"indices": [4, 8, 2]}).read())
+        assert answer["ok"] and Placement.load(out).indices == [2, 4, 8]
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "request failed" not in err, err
+
+
+def test_silent_client_is_dropped_after_the_request_timeout(tmp_path, capfd):
+    timeout = 0.5
+    with serve_picker(
+        ROBOT, BUDGET, tmp_path / "p.json", motion_s=0, request_timeout_s=timeout
+    ) as server:
+        for sent in (b"", b"POST /save HTTP/1.1\r\n", _post_raw(server.port, b'{"ind', 40)):
+            with socket.create_connection(("127.0.0.1", server.port), timeout=10) as s:
+                s.sendall(sent)
+                start = time.monotonic()
+                # The server closes the connection: recv returns b"" (10 s bounds the wait; a
+                # server without a timeout would hold the connection and recv would time out).
+                assert s.recv(1024) == b"", sent
+                assert time.monotonic() - start < 10 - 1, sent
+        # Still serving.
+        assert urllib.request.urlopen(server.url, timeout=10).status == 200
+    assert "Traceback" not in capfd.readouterr().err
+    with pytest.raises(ValueError, match="request_timeout_s must be > 0"):
+        serve_picker(ROBOT, BUDGET, tmp_path / "q.json", motion_s=0, request_timeout_s=0)

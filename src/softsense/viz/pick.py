@@ -9,6 +9,13 @@ Only the standard library serves the page (`http.server` in a background thread)
 the loopback interface 127.0.0.1, so nobody else on the network can reach it. The page is one
 self-contained HTML file (inline CSS, JS, images): it works without internet access.
 
+The server is hardened against what a hostile local page or program could send: a request
+body is at most `MAX_BODY` bytes (413 above), a connection that sends nothing for
+`REQUEST_TIMEOUT_S` seconds is dropped, and a body that is not acceptable JSON (a number
+beyond Python's int-string limit, nesting deeper than the parser's recursion limit, bad
+UTF-8) is a 400 with a short JSON error. No request prints a traceback; the server keeps
+serving.
+
 The candidates are those of the datasets: ``choose_candidates(P, min(400, available), seed=0,
 exclude=clamped)``, so the saved indices are indices into the same candidate set.
 
@@ -25,6 +32,7 @@ import base64
 import hashlib
 import html
 import json
+import socket
 import sys
 import tempfile
 import threading
@@ -54,8 +62,13 @@ CROP_MARGIN = 20
 VIDEO_SIZE = 320
 #: Frames per simulated second of the motion GIF.
 VIDEO_FPS = 25
-#: Largest request body the server reads (bytes); a placement is far smaller.
+#: Largest request body the server reads (bytes); a placement is far smaller. Larger: 413.
 MAX_BODY = 1 << 16
+#: Seconds a connection may stay silent (while the request line, headers or body are due)
+#: before the server drops it, so an idle or slow client cannot hold a handler thread.
+REQUEST_TIMEOUT_S = 15.0
+#: Longest error text put in a JSON answer (characters).
+MAX_ERROR_CHARS = 200
 CLAMPED_COLOR = np.array([60, 60, 60], np.uint8)
 
 
@@ -477,7 +490,8 @@ class PickServer:
 
     Use `stop` (idempotent) to end it, `wait` to block until it ended; as a context manager it
     stops on exit. With ``exit_after_save`` it stops by itself shortly after a successful save;
-    with ``timeout_s`` after that many seconds.
+    with ``timeout_s`` after that many seconds. ``request_timeout_s`` (> 0): a connection
+    silent for that long is dropped (default `REQUEST_TIMEOUT_S`).
     """
 
     def __init__(
@@ -488,7 +502,11 @@ class PickServer:
         participant: str | None = None,
         exit_after_save: bool = False,
         timeout_s: float | None = None,
+        request_timeout_s: float = REQUEST_TIMEOUT_S,
     ) -> None:
+        if not (isinstance(request_timeout_s, (int, float)) and 0 < request_timeout_s < 1e6):
+            raise ValueError(f"request_timeout_s must be > 0 seconds, got {request_timeout_s!r}")
+        self.request_timeout_s = float(request_timeout_s)
         self.data = data
         self.out = Path(out)
         self.participant = participant
@@ -502,7 +520,7 @@ class PickServer:
         self._stopped = threading.Event()
         self._saved = threading.Event()
         try:
-            self._httpd = ThreadingHTTPServer((HOST, int(port)), _make_handler(self))
+            self._httpd = _QuietHTTPServer((HOST, int(port)), _make_handler(self))
         except OSError as e:
             raise ValueError(f"cannot listen on {HOST}:{port}: {e.strerror or e}") from None
         self._httpd.daemon_threads = True
@@ -614,12 +632,35 @@ class PickServer:
         return placement
 
 
+class _QuietHTTPServer(ThreadingHTTPServer):
+    """A `ThreadingHTTPServer` that prints no traceback for a request gone wrong: a client
+    that went away or timed out is ignored, anything else is one line on stderr."""
+
+    daemon_threads = True
+
+    def handle_error(self, request, client_address) -> None:
+        err = sys.exc_info()[1]
+        if isinstance(err, (ConnectionError, TimeoutError, socket.timeout)):
+            return
+        text = " ".join(f"{type(err).__name__}: {err}".split())[:MAX_ERROR_CHARS]
+        print(f"softsense pick: a request failed ({text}); still serving", file=sys.stderr)
+
+
+def _short(text: str) -> str:
+    """One line of at most `MAX_ERROR_CHARS` characters."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= MAX_ERROR_CHARS else text[: MAX_ERROR_CHARS - 3] + "..."
+
+
 def _make_handler(server: PickServer) -> type[BaseHTTPRequestHandler]:
     class Handler(BaseHTTPRequestHandler):
         """GET / -> the page; POST /save -> validate and write the placement."""
 
         server_version = "softsense-pick"
         protocol_version = "HTTP/1.1"
+        # Socket timeout (s) of each connection: `StreamRequestHandler.setup` applies it, and
+        # `handle_one_request` closes the connection quietly when a read times out.
+        timeout = server.request_timeout_s
 
         def log_message(self, format: str, *args) -> None:
             pass  # keep the terminal for what the CLI prints
@@ -629,12 +670,20 @@ def _make_handler(server: PickServer) -> type[BaseHTTPRequestHandler]:
             self.send_header("Content-Type", content_type)
             self.send_header("Content-Length", str(len(body)))
             self.send_header("Cache-Control", "no-store")
+            if self.close_connection:
+                self.send_header("Connection", "close")
             self.end_headers()
             self.wfile.write(body)
             self.wfile.flush()
 
         def _json(self, status: int, obj: dict) -> None:
             self._send(status, json.dumps(obj).encode(), "application/json")
+
+        def _refuse(self, status: int, error: str) -> None:
+            """Answer an error before the request body was read: the unread body would be
+            taken for the next request, so the connection closes after the answer."""
+            self.close_connection = True
+            self._json(status, {"ok": False, "error": error})
 
         def _host_ok(self) -> bool:
             # Refuse other Host names (DNS rebinding: a web site resolving its name to us).
@@ -655,41 +704,54 @@ def _make_handler(server: PickServer) -> type[BaseHTTPRequestHandler]:
 
         def do_POST(self) -> None:
             if not self._host_ok():
-                self._json(HTTPStatus.FORBIDDEN, {"ok": False, "error": "bad Host header"})
+                self._refuse(HTTPStatus.FORBIDDEN, "bad Host header")
                 return
             if self.path.split("?", 1)[0] != "/save":
-                self._json(HTTPStatus.NOT_FOUND, {"ok": False, "error": "not found"})
+                self._refuse(HTTPStatus.NOT_FOUND, "not found")
                 return
             # A JSON content type cannot be sent cross-site without a CORS preflight, which
             # this server never grants: other web pages cannot save on a participant's behalf.
             ctype = (self.headers.get("Content-Type") or "").split(";", 1)[0].strip().lower()
             if ctype != "application/json":
-                self._json(
-                    HTTPStatus.UNSUPPORTED_MEDIA_TYPE,
-                    {"ok": False, "error": "send the placement as application/json"},
+                self._refuse(
+                    HTTPStatus.UNSUPPORTED_MEDIA_TYPE, "send the placement as application/json"
                 )
                 return
-            try:
-                length = int(self.headers.get("Content-Length") or 0)
-            except ValueError:
-                length = -1
-            if not 0 < length <= MAX_BODY:
-                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": "bad request size"})
+            # Only plain digits: int() would also take "+5", " 5", "5_000" and a 5000-digit
+            # string would raise; the length of the digit string bounds the value first.
+            raw_length = (self.headers.get("Content-Length") or "").strip()
+            digits = raw_length.lstrip("0")
+            if not (raw_length.isascii() and raw_length.isdigit()) or not digits:
+                self._refuse(HTTPStatus.BAD_REQUEST, "bad request size (send a Content-Length)")
+                return
+            length = int(digits) if len(digits) <= 12 else MAX_BODY + 1
+            if length > MAX_BODY:
+                self._refuse(
+                    HTTPStatus.REQUEST_ENTITY_TOO_LARGE,
+                    f"request body above the {MAX_BODY}-byte limit",
+                )
+                return
+            body = self.rfile.read(length)
+            if len(body) < length:  # the client closed early
+                self.close_connection = True
                 return
             try:
-                payload = json.loads(self.rfile.read(length))
-            except (json.JSONDecodeError, UnicodeDecodeError) as e:
-                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": f"not JSON: {e}"})
+                payload = json.loads(body)
+            except RecursionError:
+                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": "JSON nested too deeply"})
+                return
+            except ValueError as e:  # JSONDecodeError, bad UTF-8, a number beyond int limits
+                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": _short(f"not JSON: {e}")})
                 return
             try:
                 server.save(payload)
-            except ValueError as e:
-                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": str(e)})
+            except (ValueError, RecursionError) as e:
+                self._json(HTTPStatus.BAD_REQUEST, {"ok": False, "error": _short(e)})
                 return
             except OSError as e:
                 self._json(
                     HTTPStatus.INTERNAL_SERVER_ERROR,
-                    {"ok": False, "error": f"cannot write {server.out}: {e}"},
+                    {"ok": False, "error": _short(f"cannot write {server.out}: {e}")},
                 )
                 return
             self._json(
@@ -717,6 +779,7 @@ def serve_picker(
     cache_dir: str | Path | None = None,
     device: str | None = None,
     progress: bool = False,
+    request_timeout_s: float = REQUEST_TIMEOUT_S,
 ) -> PickServer:
     """Build the page for ``robot_name`` and tau = ``budget`` and serve it on 127.0.0.1.
 
@@ -732,6 +795,7 @@ def serve_picker(
             the video is cached in ``cache_dir`` (default ``<tmp>/softsense-pick``).
         device: Warp device for the motion simulation (default: cuda if present).
         progress: show a progress bar on stderr while simulating the motion.
+        request_timeout_s: drop a connection silent for this many seconds.
 
     Returns:
         The running `PickServer`; call ``stop()`` (or use it as a context manager) to end it.
@@ -746,6 +810,7 @@ def serve_picker(
         participant=participant,
         exit_after_save=exit_after_save,
         timeout_s=timeout_s,
+        request_timeout_s=request_timeout_s,
     )
     if open_browser:
         try:

@@ -168,6 +168,12 @@ CASES: dict[str, Case] = {
     "demo-seconds-inf": Case(["demo", "--seconds", "inf", "--out", "{tmp}/d"], "(0, 600]"),
     "pick-port-99999": Case(["pick", "biped2d", "--budget", "3", "--port", "99999"], "65535"),
     "pick-budget-0": Case(["pick", "biped2d", "--budget", "0"], "--budget"),
+    "pick-unknown-robot": Case(["pick", "octopus", "--budget", "3"], "octopus"),
+    "simulate-unknown-device": Case(
+        ["simulate", "biped2d", "--device", "cuda:99", "--out", "{tmp}/r.gif"], "cuda:99"
+    ),
+    "demo-unknown-device": Case(["demo", "--device", "tpu", "--out", "{tmp}/d"], "tpu"),
+    "pick-unknown-device": Case(["pick", "biped2d", "--budget", "3", "--device", "x"], "--device"),
     "simulate-steps-1e20": Case(
         ["simulate", "biped2d", "--steps", "1e20", "--out", "{tmp}/r.gif"], "--steps"
     ),

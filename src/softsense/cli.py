@@ -113,7 +113,25 @@ def _add_bench(sub) -> None:
     s.set_defaults(func=cmd_bench_sim)
 
 
+def _check_device(device: str | None) -> None:
+    """Raise ValueError unless Warp can run on ``device`` here (None: Warp's default)."""
+    if device is None:
+        return
+    import warp as wp
+
+    from . import sim  # noqa: F401  (quiets Warp before it initialises)
+
+    found = ", ".join(str(d) for d in wp.get_devices())
+    if device.startswith("cuda") and not wp.is_cuda_available():
+        raise ValueError(f"--device {device}: CUDA is not available here; devices here: {found}")
+    try:
+        wp.get_device(device)
+    except (RuntimeError, ValueError) as e:
+        raise ValueError(f"--device {device}: {e}; devices here: {found}") from None
+
+
 def cmd_bench_sim(args) -> int:
+    _check_device(args.device)
     from .bench.sim_bench import run_sim_benchmark
 
     r = run_sim_benchmark(
@@ -179,6 +197,7 @@ def cmd_bench_train(args) -> int:
 
 def cmd_demo(args) -> int:
     check_out_dir(args.out)
+    _check_device(args.device)
     from .robots import crawler2d, periodic_actuation
     from .sim import as_actuation
     from .viz.frames import label_colors, write_video
@@ -384,6 +403,7 @@ def cmd_simulate(args) -> int:
 
     check_out_file(args.out)
     check_out_file(args.summary, "--summary")
+    _check_device(args.device)
     robot = _load_robot(args.robot)
     # Groups as in `show` (clamped particles dark); other fields through color_by.
     paint = (
@@ -487,8 +507,13 @@ def cmd_pick(args) -> int:
 
     out = Path(args.out) if args.out else default_out(args.robot, args.budget)
     check_out_file(out)
+    from .robots.library import ROBOTS
+
+    if args.robot not in ROBOTS:
+        raise ValueError(f"unknown robot {args.robot!r}; pick takes one of {', '.join(ROBOTS)}")
     if args.port:
         _check_port_free(args.port)
+    _check_device(args.device)
     if out.exists():
         print(f"softsense: note: {out} exists and will be overwritten on save", file=sys.stderr)
     print(f"preparing {args.robot}: candidate sites and a motion video...", file=sys.stderr)

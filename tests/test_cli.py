@@ -200,12 +200,14 @@ def test_building_the_parser_and_help_import_neither_warp_nor_torch():
 
 def test_help_texts_name_what_the_real_lists_hold():
     from softsense import cli_args
+    from softsense.data.generate import KINDS
     from softsense.experiments.config import METHODS
     from softsense.robots.library import ROBOTS
     from softsense.sim import warp_config
 
     assert cli_args.ROBOT_NAMES == tuple(ROBOTS)
     assert cli_args.METHOD_NAMES == tuple(METHODS)
+    assert cli_args.DATA_KINDS == tuple(KINDS)
     assert cli_args.VERBOSE_ENV == warp_config.VERBOSE_ENV
 
 

@@ -224,6 +224,23 @@ CASES: dict[str, Case] = {
         "octopus",
         owner="runs",
     ),
+    "experiment-unknown-profile": Case(
+        ["experiment", "--profile", "huge", "--out", "{tmp}/x"], "huge", owner="runs"
+    ),
+    "experiment-unknown-estimator": Case(
+        ["experiment", "--estimator", "guess", "--out", "{tmp}/x"], "guess", owner="runs"
+    ),
+    "experiment-manual-without-dir": Case(
+        ["experiment", "--methods", "manual", "--profile", "smoke", "--out", "{tmp}/x"],
+        "--manual-dir",
+        owner="runs",
+    ),
+    "experiment-manual-dir-missing": Case(
+        ["experiment", "--methods", "manual", "--manual-dir", "{tmp}/none", "--out", "{tmp}/x"],
+        "none",
+        owner="runs",
+    ),
+    "generate-unknown-kind": Case(["data", "generate", "weather", "--out", "{tmp}/s"], "weather"),
     "experiment-out-inside-a-store": Case(
         ["experiment", "--profile", "smoke", "--out", "{tmp}/grasp.zarr/exp"],
         "store",

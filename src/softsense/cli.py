@@ -24,6 +24,7 @@ import sys
 from pathlib import Path
 
 from .cli_args import (
+    DATA_KINDS,
     METHOD_NAMES,
     ROBOT_NAMES,
     VERBOSE_ENV,
@@ -583,7 +584,7 @@ def _add_data(sub) -> None:
         "optimisation of a sinusoid controller of --robot; every iteration of every restart "
         "is stored).",
     )
-    g.add_argument("kind", help="motion, grasp-shape or grasp-stiffness")
+    g.add_argument("kind", choices=DATA_KINDS, help="motion, grasp-shape or grasp-stiffness")
     g.add_argument(
         "--robot",
         default=None,

@@ -13,8 +13,9 @@ command starts any work, and a mistake ends in one line on stderr and exit code 
   is not writable) without creating anything.
 
 The robot and method names below mirror ``softsense.robots.library.ROBOTS`` and
-``softsense.experiments.config.METHODS`` for help texts only (a test keeps them equal); the
-commands themselves validate against the real ones.
+``softsense.experiments.config.METHODS`` for help texts only, the dataset kinds
+``softsense.data.generate.KINDS`` (a test keeps each equal); the commands themselves validate
+robots and methods against the real lists.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from pathlib import Path
 
 ROBOT_NAMES = ("biped2d", "arm2d", "elephant2d", "gripper2d", "arm3d", "quadruped3d", "hexapod3d")
 """Library robot names (help texts; equal to ``softsense.robots.library.ROBOTS``)."""
+
+DATA_KINDS = ("motion", "grasp-shape", "grasp-stiffness")
+"""Dataset kinds of ``data generate`` (equal to ``softsense.data.generate.KINDS``)."""
 
 VERBOSE_ENV = "SOFTSENSE_VERBOSE"
 """Shows Warp's own output when ``1`` (equal to ``softsense.sim.warp_config.VERBOSE_ENV``)."""

@@ -481,3 +481,22 @@ def test_silent_client_is_dropped_after_the_request_timeout(tmp_path, capfd):
     assert "Traceback" not in capfd.readouterr().err
     with pytest.raises(ValueError, match="request_timeout_s must be > 0"):
         serve_picker(ROBOT, BUDGET, tmp_path / "q.json", motion_s=0, request_timeout_s=0)
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"port": 99999}, r"port must be an integer in \[0, 65535\]"),
+        ({"port": -1}, r"port must be an integer in \[0, 65535\]"),
+        ({"motion_s": -1.0}, r"motion seconds must lie in \[0, 10\] s"),
+        ({"motion_s": float("nan")}, r"motion seconds must lie in \[0, 10\] s"),
+        ({"motion_s": 1e9}, r"motion seconds must lie in \[0, 10\] s"),
+        ({"motion_s": 0, "timeout_s": float("inf")}, r"timeout_s must be a finite number"),
+        ({"motion_s": 0, "request_timeout_s": -1}, r"request_timeout_s must be > 0"),
+    ],
+)
+def test_bad_picker_arguments_are_value_errors(tmp_path, kwargs, match):
+    out = tmp_path / "p.json"
+    with pytest.raises(ValueError, match=match):
+        serve_picker(ROBOT, BUDGET, out, **kwargs)
+    assert not out.exists()

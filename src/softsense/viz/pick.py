@@ -32,6 +32,7 @@ import base64
 import hashlib
 import html
 import json
+import math
 import socket
 import sys
 import tempfile
@@ -69,6 +70,33 @@ MAX_BODY = 1 << 16
 REQUEST_TIMEOUT_S = 15.0
 #: Longest error text put in a JSON answer (characters).
 MAX_ERROR_CHARS = 200
+#: Longest motion video (simulated s): the default is one period, 0.5-1 s; 10 s is 250
+#: frames, already a long wait on a CPU and a page of tens of megabytes.
+MAX_MOTION_S = 10.0
+
+
+def check_port(port: int) -> int:
+    """``port`` as an int if it is a TCP port number in [0, 65535] (0: any free one)."""
+    if isinstance(port, bool) or not isinstance(port, (int, np.integer)) or not 0 <= port <= 65535:
+        raise ValueError(f"port must be an integer in [0, 65535] (0: any free port), got {port!r}")
+    return int(port)
+
+
+def check_motion_seconds(motion_s: float | None) -> float | None:
+    """``motion_s`` (simulated s of the motion video) if None or finite in [0, MAX_MOTION_S]."""
+    if motion_s is None:
+        return None
+    try:
+        x = float(motion_s)
+    except (TypeError, ValueError):
+        raise ValueError(f"motion seconds must be a number, got {motion_s!r}") from None
+    if not (math.isfinite(x) and 0 <= x <= MAX_MOTION_S):
+        raise ValueError(
+            f"motion seconds must lie in [0, {MAX_MOTION_S:g}] s (0: no video), got {motion_s!r}"
+        )
+    return x
+
+
 CLAMPED_COLOR = np.array([60, 60, 60], np.uint8)
 
 
@@ -206,8 +234,10 @@ def build_pick_data(
     3D robots are drawn in the oblique projection of `softsense.viz.frames.project`.
 
     Raises:
-        ValueError: unknown robot, or a budget outside [1, number of candidates].
+        ValueError: unknown robot, a budget outside [1, number of candidates], or
+            ``motion_s`` outside [0, `MAX_MOTION_S`].
     """
+    motion_s = check_motion_seconds(motion_s)
     robot = make_robot(robot_name)
     candidates = picker_candidates(robot)
     budget = int(budget)
@@ -506,6 +536,11 @@ class PickServer:
     ) -> None:
         if not (isinstance(request_timeout_s, (int, float)) and 0 < request_timeout_s < 1e6):
             raise ValueError(f"request_timeout_s must be > 0 seconds, got {request_timeout_s!r}")
+        if timeout_s is not None and not (
+            isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s)
+        ):
+            raise ValueError(f"timeout_s must be a finite number of seconds, got {timeout_s!r}")
+        port = check_port(port)
         self.request_timeout_s = float(request_timeout_s)
         self.data = data
         self.out = Path(out)
@@ -799,7 +834,14 @@ def serve_picker(
 
     Returns:
         The running `PickServer`; call ``stop()`` (or use it as a context manager) to end it.
+
+    Raises:
+        ValueError: a bad argument (checked before the page is built), or the port is taken.
     """
+    check_port(port)
+    check_motion_seconds(motion_s)
+    if not (isinstance(request_timeout_s, (int, float)) and request_timeout_s > 0):
+        raise ValueError(f"request_timeout_s must be > 0 seconds, got {request_timeout_s!r}")
     data = build_pick_data(
         robot_name, budget, motion_s=motion_s, cache_dir=cache_dir, device=device, progress=progress
     )

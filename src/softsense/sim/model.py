@@ -30,19 +30,21 @@ CFL = 0.4
 # ---------------------------------------------------------------------------------------------
 
 #: Young's modulus (Pa), inclusive. Above: 1e12 Pa is diamond's modulus, the stiffest solid
-#: known. With nu in `NU_RANGE` the kernel's Lame parameters stay below 1667 E = 1.7e15 Pa and
-#: the stress of a 100-fold stretch below 1e20 Pa, far from float32's 3.4e38; the product that
-#: matters in the step, E dt^2 / (density dx^2), is <= CFL^2 E / (lambda + 2 mu) <= 0.16 for
-#: every E (dt follows the wave speed), so no E in range makes it overflow or vanish. Below: 1 Pa is
-#: softer than the softest hydrogels (~10 Pa); such a body cannot carry its own weight, and
-#: its stable time step is so long that gravity alone moves it several cells per step (that
-#: part is checked on the scene by `MAX_GRAVITY_NUMBER`). E = 1e-300 would become 0 and
-#: E = 1e300 inf in float32.
+#: known. With nu in `NU_RANGE` the kernel's Lame parameters stay below 1667 E = 1.7e15 Pa,
+#: and even a 100-fold stretch along every axis (J = 1e6 in 3D) keeps lambda (J - 1) J below
+#: 1e28 Pa, under float32's 3.4e38. The product that matters in the step,
+#: E dt^2 / (density dx^2), is <= CFL^2 E / (lambda + 2 mu) <= 0.16 for every E (dt follows
+#: the wave speed), so no E in range makes it overflow or vanish. (Near the top, dt is ~1e-7
+#: s and float32 positions cannot resolve motions slower than ~1 m/s in one step: such stiff
+#: scenes stay finite but need float64 to move.) Below: 1 Pa is softer than the softest
+#: hydrogels (~10 Pa); such a body cannot carry its own weight, and its stable time step is
+#: so long that gravity alone moves it cells per step (checked on the scene, see
+#: `MAX_GRAVITY_NUMBER`). E = 1e-300 would become 0 and E = 1e300 inf in float32.
 E_RANGE = (1.0, 1.0e12)
 #: Poisson ratio, inclusive; the physical range is the open interval (-1, 0.5). The margins
-#: keep 1 - 2 nu >= 2e-4 and 1 + nu >= 1e-3, so |lambda| = |E nu / ((1 + nu)(1 - 2 nu))| <= 1667 E
-#: and mu = E / (2 (1 + nu)) <= 500 E are finite and accurate in float32 (which cannot tell
-#: 0.49999999 from 0.5, where lambda is infinite).
+#: keep 1 - 2 nu >= 2e-4 and 1 + nu >= 1e-3, so |lambda| = |E nu / ((1 + nu)(1 - 2 nu))|
+#: <= 1667 E and mu = E / (2 (1 + nu)) <= 500 E are finite and accurate in float32 (which
+#: cannot tell 0.49999999 from 0.5, where lambda is infinite).
 NU_RANGE = (-0.999, 0.4999)
 #: Mass density (kg/m^3), inclusive: from below the lightest aerogels (~1 kg/m^3) to above
 #: osmium (22.6e3 kg/m^3), the densest element.
@@ -59,11 +61,11 @@ ACTUATION_STRENGTH_RANGE = (0.0, 1.0e12)
 #: domain within 8 steps; 1 simulates. An active stress far above the body's E still deforms
 #: it faster than a step resolves, and the solver then stops with a `SimulationError`.)
 MAX_AMPLITUDE = 1.0
-#: Largest ``|gravity| dt^2 / dx``: how far (in cells) gravity alone moves a particle per step,
-#: per step already taken. Measured on columns and blocks of soft material standing on the
-#: ground (res 32-128): every scene up to 0.09 simulated 3 s; above 0.11 tall columns left the
-#: domain within 30 steps. Only scenes of very soft or heavy materials on coarse grids come
-#: near it (E = 5e4 Pa, 1000 kg/m^3 at res 128 gives 3e-4).
+#: Largest ``|gravity| dt^2 / dx``: the cells by which gravity alone adds to a particle's
+#: displacement in each step. Measured on columns and blocks of soft material standing on the
+#: ground (res 32-128, passive): every scene up to 0.09 simulated 3 s; at 0.11 a 0.4 m column
+#: at res 128 left the domain after 27 steps. Only very soft or heavy materials on coarse
+#: grids come near it (E = 5e4 Pa, 1000 kg/m^3 at res 128 gives 5e-5).
 MAX_GRAVITY_NUMBER = 0.1
 
 

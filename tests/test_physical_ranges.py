@@ -277,3 +277,28 @@ def test_range_ends_load_from_a_spec_file(tmp_path, values):
     assert robot.num_particles > 0
     for k, v in values.items():  # E, nu, density per particle; the others per robot
         assert np.all(np.asarray(getattr(robot, k)) == float(v)), k
+
+
+@pytest.mark.parametrize("case", ["too-soft-for-gravity", "not-utf8", "above-1-MiB"])
+def test_simulate_bad_spec_file_is_one_line_and_exit_2(tmp_path, capsys, case):
+    path = tmp_path / "robot.toml"
+    if case == "too-soft-for-gravity":  # every value in range, but the scene is not
+        path = tmp_path / _spec_file(tmp_path, E="2.0", actuation_strength="1.0")
+        expect = "too long for gravity"
+    elif case == "not-utf8":
+        path.write_bytes(SPEC.format(**DEFAULTS).replace("slab", "caf\xe9").encode("latin-1"))
+        expect = "byte offset"
+    else:
+        path.write_text(SPEC.format(**DEFAULTS) + "#" * (1 << 20) + "\n")
+        expect = "1 MiB"
+    out = tmp_path / "run.gif"
+    code = main(["simulate", str(path), "--steps", "2", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert (
+        err[0].startswith("softsense: error: ")
+        and expect in err[0]
+        and str(path) in err[0]
+        or (case == "too-soft-for-gravity" and expect in err[0])
+    )
+    assert not out.exists()

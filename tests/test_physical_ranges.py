@@ -5,6 +5,7 @@ value at either end of a range builds a scene that simulates with finite results
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,7 +284,7 @@ def test_range_ends_load_from_a_spec_file(tmp_path, values):
 def test_simulate_bad_spec_file_is_one_line_and_exit_2(tmp_path, capsys, case):
     path = tmp_path / "robot.toml"
     if case == "too-soft-for-gravity":  # every value in range, but the scene is not
-        path = tmp_path / _spec_file(tmp_path, E="2.0", actuation_strength="1.0")
+        path = Path(_spec_file(tmp_path, E="2.0", actuation_strength="1.0"))
         expect = "too long for gravity"
     elif case == "not-utf8":
         path.write_bytes(SPEC.format(**DEFAULTS).replace("slab", "caf\xe9").encode("latin-1"))
@@ -295,10 +296,7 @@ def test_simulate_bad_spec_file_is_one_line_and_exit_2(tmp_path, capsys, case):
     code = main(["simulate", str(path), "--steps", "2", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
-    assert (
-        err[0].startswith("softsense: error: ")
-        and expect in err[0]
-        and str(path) in err[0]
-        or (case == "too-soft-for-gravity" and expect in err[0])
-    )
+    assert err[0].startswith("softsense: error: ") and expect in err[0], err
+    if case != "too-soft-for-gravity":  # a file problem names the file
+        assert str(path) in err[0]
     assert not out.exists()

@@ -14,7 +14,7 @@ import json
 import math
 import shutil
 import sys
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -404,17 +404,23 @@ class _Terminal(io.StringIO):
 def test_train_run_shows_its_phases_and_epochs_on_a_terminal_only(
     motion_store, tmp_path, monkeypatch
 ):
-    cfg = _cfg(motion_store)
+    cfg = _cfg(motion_store, "learned", warmup_epochs=1, max_sparsify_epochs=2)
     term = _Terminal()
     monkeypatch.setattr(sys, "stderr", term)
-    train_run(cfg, tmp_path / "a", progress=True)
+    shown_run = train_run(cfg, tmp_path / "a", progress=True)
     shown = term.getvalue()
-    for text in ("biped2d random tau=3 seed=0", "loading data", "placing sensors", "2/2"):
+    for text in ("biped2d learned tau=3 seed=0", "loading data", "building", "phase=finetune"):
         assert text in shown, text
+    assert "/4" in shown  # epochs out of the most this run can train (1 + 2 + 1)
     pipe = io.StringIO()  # not a terminal: quiet
     monkeypatch.setattr(sys, "stderr", pipe)
-    train_run(replace(cfg, seed=1), tmp_path / "b", progress=True)
+    quiet_run = train_run(cfg, tmp_path / "b", progress=True)
     assert pipe.getvalue() == ""
+    assert _metrics_without_time(shown_run) == _metrics_without_time(quiet_run)
+    term = _Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    train_run(_cfg(motion_store), tmp_path / "c", progress=True)
+    assert "placing sensors" in term.getvalue() and "2/2" in term.getvalue()
 
 
 def test_the_grid_bar_says_which_run_trains(motion_store, tmp_path, monkeypatch):

@@ -34,7 +34,7 @@ from torch import nn
 from ..models import ProprioceptionVAE
 from ..placement import Placement
 from .config import check_output_folder
-from .layout import is_done, read_json, write_json
+from .layout import is_done, load_problem, read_json, write_json
 
 __all__ = [
     "EXPORTERS",
@@ -65,11 +65,6 @@ class RunFolderError(ValueError):
     file that cannot be read (truncated, not what it should be, a pickle asking for code)."""
 
 
-def _first_line(err: BaseException) -> str:
-    text = str(err).strip().splitlines()
-    return f"{type(err).__name__}: {text[0].strip()}" if text else type(err).__name__
-
-
 def _read(file: Path, read):
     """``read(file)``, or `RunFolderError` naming ``file`` when it cannot be read."""
     try:
@@ -77,10 +72,7 @@ def _read(file: Path, read):
     except RunFolderError:
         raise
     except Exception as e:  # truncated zip, bad JSON, refused pickle, ...
-        if "Weights only load failed" in str(e):
-            why = "is refused: it asks to run code or build objects beyond tensors"
-        else:
-            why = f"is unreadable ({_first_line(e)})"
+        why = load_problem(e)
         raise RunFolderError(
             f"{file} {why}; the run folder is damaged: train the run again (delete the folder "
             "and rerun softsense experiment)"

@@ -120,5 +120,23 @@ def write_json(path: Path, data: object) -> None:
     tmp.replace(path)
 
 
+def load_problem(err: BaseException) -> str:
+    """What is wrong with a file that ``torch.load(..., weights_only=True)`` (or `numpy.load`)
+    raised ``err`` for, as the end of one sentence about the file: ``"is refused: ..."`` when
+    its pickle asks for a global (code or an object beyond tensors and containers: nothing of
+    it ran), else ``"is unreadable (...)"`` with the first sentence of the error."""
+    text = str(err)
+    asked = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+    if asked:
+        return (
+            f"is refused: its pickle asks for {asked[1]} (only tensors, numbers, strings, "
+            "lists and dicts are loaded; nothing of it ran)"
+        )
+    inner = re.search(r"WeightsUnpickler error:\s*(.+)", text)
+    detail = inner[1] if inner else next((ln for ln in text.splitlines() if ln.strip()), "")
+    detail = detail.strip().split(". ")[0].rstrip(".")
+    return f"is unreadable ({type(err).__name__}{': ' + detail if detail else ''})"
+
+
 def read_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())

@@ -39,7 +39,7 @@ import torch
 from ..placement import CoLearner, CoLearningConfig, Placement
 from ..placement.baselines import ManualPlacement, PlacementData, make_strategy
 from .config import RunConfig
-from .layout import write_json
+from .layout import load_problem, write_json
 from .tasks import TaskData, latent_traversal, make_task
 
 __all__ = [
@@ -122,7 +122,7 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
         bar.phase("reading checkpoint")
         state = _read_checkpoint(ckpt, bad_checkpoint)
     bar.phase("placing sensors" if cfg.method != "learned" else "building")
-    model, learner = _build(cfg, task, data)
+    model, learner = _build(cfg, task, data, bar)
     curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
     start = time.perf_counter()
     elapsed = 0.0
@@ -134,7 +134,9 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
             problem = f"does not fit this run ({type(err).__name__}: {_one_line(err)})"
             _bad_checkpoint(ckpt, problem, bad_checkpoint)
-            model, learner = _build(cfg, task, data)  # from scratch: the half-loaded one is gone
+            model, learner = _build(
+                cfg, task, data, bar
+            )  # from scratch: the half-loaded one is gone
             curves = {k: [] for k in curves}
             elapsed, best = 0.0, None
     bar.training(len(curves["phase"]))
@@ -150,7 +152,7 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
             for i in range(0, len(x_train), cfg.batch_size)
         ]
         phase = learner.phase
-        loss = learner.epoch(batches)
+        loss = learner.epoch(bar.batches(batches, phase))
         rng = torch.get_rng_state()  # evaluation draws no random numbers, but keep it exact
         curves["train_loss"].append(loss)
         curves["phase"].append({"warmup": 0, "sparsify": 1}.get(phase, 2))
@@ -177,7 +179,7 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
     return _finish(cfg, folder, task, model, learner, data, curves, wall, best)
 
 
-def _build(cfg: RunConfig, task, data: TaskData):
+def _build(cfg: RunConfig, task, data: TaskData, bar: _Progress | None = None):
     """(model, learner) of a run that starts from scratch: seeded, so building twice gives the
     same network, placement and random stream."""
     n = data.num_candidates
@@ -204,6 +206,8 @@ def _build(cfg: RunConfig, task, data: TaskData):
     if not learned:
         mask = torch.from_numpy(fixed_placement(cfg, data).mask(n))
     score = _training_score(task, model, data) if learned else None
+    if score is not None and bar is not None:
+        score = bar.counting(score, "rounding: placements scored")
     return model, CoLearner(model, task.loss(cfg), colearn, fixed_mask=mask, score=score)
 
 
@@ -221,10 +225,11 @@ def _learner_state_from_checkpoint(state: dict) -> dict:
     return {**state, "thetas": [t.numpy() for t in state["thetas"]]}
 
 
-def _one_line(err: BaseException) -> str:
-    """The first line of an exception's message (PyTorch's run over several lines)."""
-    text = str(err).strip().splitlines()
-    return text[0].strip() if text else type(err).__name__
+def _one_line(err: BaseException, limit: int = 300) -> str:
+    """An exception's message on one line (PyTorch's run over several), at most ``limit``
+    characters."""
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _read_checkpoint(path: Path, bad_checkpoint: str) -> dict | None:
@@ -233,11 +238,7 @@ def _read_checkpoint(path: Path, bad_checkpoint: str) -> dict | None:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # truncated zip, not a zip, a pickle asking for code, ...
-        if "Weights only load failed" in str(err):
-            problem = "is refused: it asks to run code or build objects beyond tensors"
-        else:
-            problem = f"is unreadable ({type(err).__name__}: {_one_line(err)})"
-        _bad_checkpoint(path, problem, bad_checkpoint)
+        _bad_checkpoint(path, load_problem(err), bad_checkpoint)
         return None
     if not isinstance(state, dict) or not {"learner", "curves", "elapsed"} <= set(state):
         _bad_checkpoint(path, "is not a softsense training checkpoint", bad_checkpoint)
@@ -274,15 +275,20 @@ def _bad_checkpoint(path: Path, problem: str, bad_checkpoint: str) -> None:
 
 class _Progress:
     """One tqdm bar per run on stderr: the phase while there is no epoch to count, then one
-    step per epoch (total: the most epochs the run can train). Quiet when ``enabled`` is
-    False or stderr is not a terminal; costs nothing per epoch worth measuring."""
+    step per epoch (total: the most epochs the run can train), with the minibatch inside a
+    long epoch and the placements greedy rounding has scored. Quiet when ``enabled`` is
+    False or stderr is not a terminal. The bar is redrawn at most every `INTERVAL` seconds
+    inside an epoch, so it costs nothing worth measuring."""
+
+    INTERVAL = 0.5
 
     def __init__(self, cfg: RunConfig, enabled: bool) -> None:
         self.bar = None
+        self.shown = 0.0
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(
+            bar = tqdm(
                 desc=f"{cfg.problem} {cfg.method} tau={cfg.budget} seed={cfg.seed}",
                 total=cfg.fixed_epochs,
                 unit="ep",
@@ -290,10 +296,19 @@ class _Progress:
                 disable=None,  # quiet when stderr is not a terminal
                 leave=False,
             )
+            self.bar = None if bar.disable else bar
 
     def phase(self, text: str) -> None:
         if self.bar is not None:
             self.bar.set_postfix_str(text)
+
+    def _due(self) -> bool:
+        """Whether the bar may be redrawn now (at most every `INTERVAL` s)."""
+        now = time.monotonic()
+        if now - self.shown < self.INTERVAL:
+            return False
+        self.shown = now
+        return True
 
     def training(self, done: int) -> None:
         """Training starts (``done`` epochs already trained, from a checkpoint)."""
@@ -301,10 +316,40 @@ class _Progress:
             self.bar.n = done
             self.bar.set_postfix_str(f"resumed at epoch {done}" if done else "training")
 
+    def batches(self, batches: list, phase: str):
+        """``batches`` as they are, or (bar shown) a generator of them that shows the
+        minibatch of an epoch that takes more than `INTERVAL` seconds."""
+        if self.bar is None:
+            return batches
+        return self._counted(batches, phase)
+
+    def _counted(self, batches: list, phase: str):
+        self.shown = time.monotonic()
+        for i, batch in enumerate(batches):
+            if self._due():
+                self.bar.set_postfix_str(f"{phase}, batch {i + 1}/{len(batches)}")
+            yield batch
+
+    def counting(self, fn, text: str):
+        """``fn`` unchanged, or (bar shown) ``fn`` that shows how often it was called."""
+        if self.bar is None:
+            return fn
+        calls = 0
+
+        def counted(*args, **kwargs):
+            nonlocal calls
+            calls += 1
+            if self._due():
+                self.bar.set_postfix_str(f"{text} {calls}")
+            return fn(*args, **kwargs)
+
+        return counted
+
     def epoch(self, phase: str, val: float) -> None:
         if self.bar is not None:
             self.bar.update(1)
             self.bar.set_postfix(phase=phase, val=f"{val:.4f}")
+            self.shown = time.monotonic()
 
     def close(self) -> None:
         if self.bar is not None:

@@ -70,3 +70,22 @@ def test_sequence_dataset(stores):
     assert not set(train.items) & set(val.items)
     with pytest.raises(Exception, match="needs motion"):
         FrameDataset(str(grasp))
+
+
+def test_training_refuses_an_item_that_fails_its_checksum(stores, tmp_path):
+    """A flipped value in a done item is never trained on: the dataset names it and sends the
+    user to `generate`, which repairs it (tests/test_store_hardening.py)."""
+    import shutil
+
+    import zarr
+
+    from softsense.data import DatasetError
+
+    motion, grasp = stores
+    for src, cls in ((motion, FrameDataset), (grasp, SequenceDataset)):
+        path = tmp_path / src.name
+        shutil.copytree(src, path)
+        g = zarr.open_group(str(path), mode="r+")
+        g["readings"][1] = np.asarray(g["readings"][1]) + 1.0  # data no longer matching its sum
+        with pytest.raises(DatasetError, match=r"1 items fail their checksum \(first: 1 "):
+            cls(str(path), "train")

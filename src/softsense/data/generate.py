@@ -32,10 +32,8 @@ KINDS = ("motion", "grasp-shape", "grasp-stiffness")
 
 
 def _grasp_item(kind: str, profile: grasp.GraspProfile, params: dict):
-    import warp as wp
-
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING
+    # Warp's verbosity is set where softsense.sim is imported (sim.warp_config), also in
+    # spawned workers; setting it here again would override `softsense --verbose`.
     return grasp.simulate_item(kind, profile, params)
 
 
@@ -45,7 +43,7 @@ def generate(
     profile: str = "quick",
     seed: int = 0,
     workers: int | None = None,
-    progress: bool = True,
+    progress: bool | None = None,
     max_items: int | None = None,
     robot: str | None = None,
     ray: str | None = None,
@@ -55,6 +53,8 @@ def generate(
     Args:
         kind: ``motion``, ``grasp-shape`` or ``grasp-stiffness``.
         workers: processes (default: one per CPU core); 1 runs in this process.
+        progress: draw a progress bar on stderr: True, False, or None (default) to draw it
+            only when stderr is a terminal.
         max_items: (grasp) stop after writing this many new items.
         robot: (motion) the library robot whose motions are generated.
         ray: run the items as Ray tasks: a cluster address, ``auto`` (the running cluster, or
@@ -94,7 +94,7 @@ def generate(
         desc=f"{kind} ({profile})",
         unit="sim",
         file=sys.stderr,
-        disable=not progress,
+        disable=None if progress is None else not progress,
     )
     workers = workers or mp.cpu_count()
     try:
@@ -130,7 +130,7 @@ def _generate_motion(
     profile: str,
     seed: int,
     workers: int | None,
-    progress: bool,
+    progress: bool | None,
     ray: str | None = None,
 ) -> DatasetStore:
     if robot_name not in ROBOTS or robot_name == "gripper2d":
@@ -165,7 +165,7 @@ def _generate_motion(
         desc=f"motion {robot_name} ({profile})",
         unit="rollout",
         file=sys.stderr,
-        disable=not progress,
+        disable=None if progress is None else not progress,
     )
     workers = min(workers or mp.cpu_count(), max(1, len(todo)))
     try:

@@ -158,8 +158,6 @@ def run_restart(
     replayed (their checksums checked first) and the rest computed. Returns the number of items
     written.
     """
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING
     import zarr
 
     store = DatasetStore(zarr.open_group(path, mode="r+"), path)

@@ -82,6 +82,15 @@ def _split_items(store, split: str, splits: dict[str, np.ndarray] | None, seed: 
             f"{store.path}: {int((~done).sum())} items are not generated yet; "
             "finish the generate command first"
         )
+    # Training must never read an item that no longer matches its checksum (a flipped byte, a
+    # truncated chunk): `generate` repairs such items, so send the user there.
+    bad = [(i, p) for i in range(store.items) if (p := store.item_problem(i)) is not None]
+    if bad:
+        first = ", ".join(f"{i} ({p})" for i, p in bad[:5])
+        raise DatasetError(
+            f"{store.path}: {len(bad)} items fail their checksum (first: {first}); rerun the "
+            "same `softsense data generate` command to regenerate them"
+        )
     splits = splits or split_by_trajectory(store.items, seed=seed)
     return splits, splits[split]
 

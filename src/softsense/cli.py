@@ -749,12 +749,17 @@ def _add_experiment(sub) -> None:
     p.set_defaults(func=cmd_experiment)
     r = sub.add_parser(
         "report",
-        help="write report.md / report.html of an experiment folder",
+        help="write report.md / report.html of an experiment folder (or one run folder)",
         description="Tables (Table I / III style), paired t-tests, gap closed, convergence "
         "curves, theta evolution, placements, sensor contributions and latent traversals of "
-        "every finished run in DIR.",
+        "every finished run under DIR, written to DIR/report.md and DIR/report.html. Runs "
+        "whose files cannot be read are listed in the report's 'Skipped runs' section.",
     )
-    r.add_argument("dir", help="experiment folder (softsense experiment --out)")
+    r.add_argument(
+        "dir",
+        help="experiment folder (softsense experiment --out), its runs/ folder, or any "
+        "folder below it down to one run folder",
+    )
     r.set_defaults(func=cmd_report)
 
 

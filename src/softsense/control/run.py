@@ -66,7 +66,8 @@ def run_control(
     run_dir = out / "observer"
     cfg = RunConfig(robot=robot_name, method="learned", budget=sensors, seed=seed, data=data)
     if not is_done(run_dir):
-        train_run(cfg, run_dir, progress=progress)
+        # As in a grid: an unreadable checkpoint is set aside (with a warning) and retrained.
+        train_run(cfg, run_dir, progress=progress, bad_checkpoint="retrain")
     observer = load_observer(run_dir, ("latent",))
     placement = Placement.load(run_dir / "placement.json")
     candidates = np.asarray(open_dataset(data).meta["candidates"], np.int64)

@@ -199,7 +199,7 @@ def test_building_the_parser_and_help_import_neither_warp_nor_torch():
 
 
 def test_help_texts_name_what_the_real_lists_hold():
-    from softsense import cli_args
+    from softsense.cli import args as cli_args
     from softsense.data.generate import KINDS
     from softsense.experiments.config import METHODS
     from softsense.robots.library import ROBOTS

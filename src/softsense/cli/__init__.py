@@ -23,7 +23,7 @@ import os
 import sys
 from pathlib import Path
 
-from .cli_args import (
+from .args import (
     DATA_KINDS,
     METHOD_NAMES,
     ROBOT_NAMES,
@@ -120,7 +120,7 @@ def _check_device(device: str | None) -> None:
         return
     import warp as wp
 
-    from . import sim  # noqa: F401  (quiets Warp before it initialises)
+    from .. import sim  # noqa: F401  (quiets Warp before it initialises)
 
     found = ", ".join(str(d) for d in wp.get_devices())
     if device.startswith("cuda") and not wp.is_cuda_available():
@@ -133,7 +133,7 @@ def _check_device(device: str | None) -> None:
 
 def cmd_bench_sim(args) -> int:
     _check_device(args.device)
-    from .bench.sim_bench import run_sim_benchmark
+    from ..bench.sim_bench import run_sim_benchmark
 
     r = run_sim_benchmark(
         dim=args.dim,
@@ -176,7 +176,7 @@ def cmd_bench_sim(args) -> int:
 
 
 def cmd_bench_train(args) -> int:
-    from .bench.train_bench import run_train_benchmark
+    from ..bench.train_bench import run_train_benchmark
 
     r = run_train_benchmark(dim=args.dim, budget=args.budget)
     if args.json:
@@ -199,10 +199,10 @@ def cmd_bench_train(args) -> int:
 def cmd_demo(args) -> int:
     check_out_dir(args.out)
     _check_device(args.device)
-    from .robots import crawler2d, periodic_actuation
-    from .sim import as_actuation
-    from .viz.frames import label_colors, write_video
-    from .viz.record import record_rollout
+    from ..robots import crawler2d, periodic_actuation
+    from ..sim import as_actuation
+    from ..viz.frames import label_colors, write_video
+    from ..viz.record import record_rollout
 
     model, state = crawler2d(res=args.res).finalize(device=args.device)
     out = Path(args.out)
@@ -301,7 +301,7 @@ def _add_robot_commands(sub) -> None:
 
 
 def _load_robot(name: str):
-    from .robots.library import ROBOTS, make_robot
+    from ..robots.library import ROBOTS, make_robot
 
     if name in ROBOTS:
         return make_robot(name)
@@ -309,7 +309,7 @@ def _load_robot(name: str):
     if path.suffix.lower() in (".toml", ".yaml", ".yml"):
         if not path.exists():
             raise ValueError(f"robot spec file {path} does not exist")
-        from .robots.spec import load_robot_spec
+        from ..robots.spec import load_robot_spec
 
         return load_robot_spec(path)
     raise ValueError(
@@ -320,7 +320,7 @@ def _load_robot(name: str):
 def _robot_colors(robot):
     import numpy as np
 
-    from .viz.frames import label_colors
+    from ..viz.frames import label_colors
 
     colors = label_colors(robot.group)
     colors[robot.clamped] = np.array([60, 60, 60], np.uint8)
@@ -328,7 +328,7 @@ def _robot_colors(robot):
 
 
 def cmd_robots(args) -> int:
-    from .robots.library import ARMS, ROBOTS, make_robot
+    from ..robots.library import ARMS, ROBOTS, make_robot
 
     rows = []
     for name in ROBOTS:
@@ -365,8 +365,8 @@ def cmd_robots(args) -> int:
 def cmd_show(args) -> int:
     import imageio.v3 as iio
 
-    from .sensing.candidates import choose_candidates
-    from .viz.frames import render_frame, view_box
+    from ..sensing.candidates import choose_candidates
+    from ..viz.frames import render_frame, view_box
 
     check_out_file(args.out)
     robot = _load_robot(args.robot)
@@ -398,9 +398,9 @@ def cmd_show(args) -> int:
 def cmd_simulate(args) -> int:
     import numpy as np
 
-    from .sim import as_actuation
-    from .viz.frames import view_box, write_video
-    from .viz.record import color_by, record_rollout
+    from ..sim import as_actuation
+    from ..viz.frames import view_box, write_video
+    from ..viz.record import color_by, record_rollout
 
     check_out_file(args.out)
     check_out_file(args.summary, "--summary")
@@ -504,11 +504,11 @@ def _add_pick(sub) -> None:
 
 
 def cmd_pick(args) -> int:
-    from .viz.pick import default_out, serve_picker
+    from ..viz.pick import default_out, serve_picker
 
     out = Path(args.out) if args.out else default_out(args.robot, args.budget)
     check_out_file(out)
-    from .robots.library import ROBOTS
+    from ..robots.library import ROBOTS
 
     if args.robot not in ROBOTS:
         raise ValueError(f"unknown robot {args.robot!r}; pick takes one of {', '.join(ROBOTS)}")
@@ -623,7 +623,7 @@ def _add_data(sub) -> None:
 
 def cmd_data_generate(args) -> int:
     check_out_dir(args.out)
-    from .data import generate
+    from ..data import generate
 
     if args.kind.startswith("grasp") and args.robot not in (None, "gripper2d"):
         raise ValueError(f"grasp datasets use the gripper2d robot, got --robot {args.robot}")
@@ -643,7 +643,7 @@ def cmd_data_generate(args) -> int:
 
 def cmd_data_inspect(args) -> int:
     check_out_file(args.picture, "--picture")
-    from .data.inspect import picture, summarize
+    from ..data.inspect import picture, summarize
 
     summary = summarize(args.path)
     png = picture(args.path, args.picture or str(Path(args.path).with_suffix(".png")))
@@ -653,7 +653,7 @@ def cmd_data_inspect(args) -> int:
 
 
 def cmd_data_verify(args) -> int:
-    from .data import DatasetError, verify
+    from ..data import DatasetError, verify
 
     try:
         report = verify(args.path)
@@ -766,7 +766,7 @@ def _add_experiment(sub) -> None:
 def cmd_experiment(args) -> int:
     check_out_dir(args.out)
     check_out_dir(args.data_dir, "--data-dir")
-    from .experiments import GridConfig, run_grid
+    from ..experiments import GridConfig, run_grid
 
     grid = GridConfig(
         robots=args.robots,
@@ -797,8 +797,8 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .experiments.report import format_table, no_runs_message, write_report
-    from .experiments.stats import load_runs
+    from ..experiments.report import format_table, no_runs_message, write_report
+    from ..experiments.stats import load_runs
 
     records = load_runs(args.dir) if Path(args.dir).is_dir() else []
     if not records:
@@ -828,7 +828,7 @@ def _add_export(sub) -> None:
 
 
 def cmd_export(args) -> int:
-    from .experiments.export import export
+    from ..experiments.export import export
 
     run = Path(args.run)
     if not run.is_dir():
@@ -918,7 +918,7 @@ def _add_control(sub) -> None:
 
 def cmd_control(args) -> int:
     check_out_dir(args.out)
-    from .control.run import run_control
+    from ..control.run import run_control
 
     summary = run_control(
         args.robot,
@@ -944,7 +944,7 @@ def cmd_control(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``softsense`` parser; cheap to build (imports neither Warp, PyTorch nor robots)."""
-    from . import __version__
+    from .. import __version__
 
     parser = Parser(
         prog="softsense",
@@ -1043,10 +1043,6 @@ def _run(args: argparse.Namespace) -> int:
 def _reconfigure_warp() -> None:
     """Apply ``SOFTSENSE_VERBOSE`` again if this process has imported the simulator already."""
     if "softsense.sim" in sys.modules:
-        from .sim.warp_config import configure
+        from ..sim.warp_config import configure
 
         configure()
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from softsense.cli import main
-from softsense.data import generate, open_dataset, verify
-from softsense.data.motion import (
-    PROFILES,
+from softsense.control.open_loop import (
     BacktrackingAdam,
     Task,
     adam_moments,
     adam_step,
     loss_and_gradient,
 )
+from softsense.data import generate, open_dataset, verify
+from softsense.data.motion import PROFILES
 from softsense.robots import make_robot
 from softsense.sim.adjoint import CheckpointedRollout
 

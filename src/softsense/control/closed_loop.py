@@ -13,7 +13,7 @@ and the frozen encoder.
 
 Baselines, with the same number of gradient iterations: the *blind* controller -- the same MLP
 fed a constant input instead of the latent, so its actuation is constant in time -- and the
-open-loop sinusoid controller of the motion datasets (`data.motion`, backtracking Adam).
+open-loop sinusoid controller of the motion datasets (`open_loop`, backtracking Adam).
 """
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from ..data.motion import BASIS, BacktrackingAdam, Task, actuation_from, adam_moments
-from ..data.motion import loss_and_gradient as open_loop_loss_and_gradient
 from ..sensing import sensor_readings_torch
 from ..sim.adjoint import CheckpointedRollout
 from ..sim.torch_bridge import simulate
+from .open_loop import BASIS, BacktrackingAdam, Task, actuation_from, adam_moments
+from .open_loop import loss_and_gradient as open_loop_loss_and_gradient
 
 
 class LatentController(nn.Module):

@@ -352,3 +352,44 @@ def test_markdown_to_html_basics():
     assert "<th>a</th>" in html and "<td><strong>1</strong></td>" in html
     assert '<img src="f.png" alt="x"' in html
     assert "<ul><li>one</li></ul>" in html
+
+
+def test_markdown_to_html_escapes_raw_html_and_nests_inline_markup():
+    # Run names and error texts reach the report verbatim: markup in them stays text.
+    html = markdown_to_html(
+        "_Could not draw x: <script>alert(1)</script> & <b>more</b>_\n\n"
+        "| a | b |\n|:---|---:|\n| `x` | **bold _it_** |\n"
+    )
+    body = html.split("<body>", 1)[1]
+    assert "<script>" not in body and "<b>" not in body
+    assert "&lt;script&gt;alert(1)&lt;/script&gt; &amp; &lt;b&gt;more&lt;/b&gt;" in body
+    assert "<strong>bold <em>it</em></strong>" in body
+    assert '<td style="text-align:left"><code>x</code></td>' in body
+
+
+def test_report_html_tags_are_balanced(grid):
+    from html.parser import HTMLParser
+
+    write_report(grid)
+    void = {"meta", "img", "br", "hr", "input", "link"}
+
+    class Balance(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.stack, self.errors, self.images = [], [], 0
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "img":
+                self.images += 1
+            if tag not in void:
+                self.stack.append(tag)
+
+        def handle_endtag(self, tag):
+            if not self.stack or self.stack.pop() != tag:
+                self.errors.append(tag)
+
+    parser = Balance()
+    parser.feed((grid / "report.html").read_text())
+    assert parser.errors == [] and parser.stack == []
+    md = (grid / "report.md").read_text()
+    assert parser.images == md.count("![") > 0

@@ -9,9 +9,9 @@ and a figure that fails to draw becomes a note too, so a partial grid still gets
 (`layout.run_folders`). A finished run whose files cannot be read is left out of the tables
 and listed, with the reason, under "Skipped runs".
 
-The HTML is converted from the Markdown by `markdown_to_html`, a small converter for exactly
-what this module writes (headings, paragraphs, bullet lists, pipe tables, images, bold, code),
-so the report needs no Markdown package.
+The HTML is converted from the Markdown by `markdown_to_html` with markdown-it-py
+(CommonMark plus GFM pipe tables), so the HTML says what the Markdown says, as any Markdown
+viewer would show it.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+from markdown_it import MarkdownIt
+from markdown_it.renderer import RendererHTML
 
 from .layout import METRIC_KEYS, is_done, run_folders
 from .stats import (
@@ -183,83 +185,34 @@ def format_gap_table(gaps: Sequence[GapClosed]) -> str:
 # ----------------------------------------------------------------------------- Markdown -> HTML
 
 
-def _inline(text: str) -> str:
-    """Escape HTML, then turn images, links, bold, italics and code spans into tags."""
-    s = html.escape(text, quote=False)
-    s = re.sub(
-        r"!\[([^\]]*)\]\(([^)\s]+)\)",
-        lambda m: f'<img src="{m[2]}" alt="{m[1]}" loading="lazy">',
-        s,
-    )
-    s = re.sub(r"(?<!\")\[([^\]]+)\]\(([^)\s]+)\)", r'<a href="\2">\1</a>', s)
-    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-    s = re.sub(r"(?<![\w`])_([^_]+?)_(?!\w)", r"<em>\1</em>", s)
-    s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
-    return s
+def _compact(self, tokens, idx, options, env) -> str:
+    """A list tag without the line break markdown-it puts after it: ``<ul><li>a</li></ul>``."""
+    return self.renderToken(tokens, idx, options, env).rstrip("\n")
 
 
-def _cells(line: str) -> list[str]:
-    return [c.strip() for c in line.strip().strip("|").split("|")]
+def _lazy_image(self, tokens, idx, options, env) -> str:
+    """An ``<img>`` that the browser loads only when it scrolls into view."""
+    tokens[idx].attrSet("loading", "lazy")
+    return RendererHTML.image(self, tokens, idx, options, env)
+
+
+def _markdown_parser() -> MarkdownIt:
+    """CommonMark plus GFM pipe tables; raw HTML in the text is escaped, never passed on."""
+    md = MarkdownIt("commonmark", {"html": False, "xhtmlOut": False}).enable("table")
+    for rule in ("bullet_list_open", "ordered_list_open", "list_item_close"):
+        md.add_render_rule(rule, _compact)
+    md.add_render_rule("image", _lazy_image)
+    return md
 
 
 def markdown_to_html(md: str, title: str = "softsense report") -> str:
-    """Convert the Markdown this module writes into a standalone HTML page.
+    """Convert Markdown (the report's: headings, paragraphs, bullet lists, pipe tables,
+    images, links, bold, italics, code spans) into a standalone HTML page.
 
-    Supports ``#`` headings, paragraphs, ``- `` bullet lists, pipe tables (header row, a
-    ``|---|`` separator, body rows), images, links, ``**bold**``, ``_italic_`` and code spans.
+    The body is rendered by markdown-it-py (CommonMark with the GFM table rule); raw HTML in
+    ``md`` is shown as text. The page adds a title and a small inline style sheet.
     """
-    lines = md.splitlines()
-    body: list[str] = []
-    para: list[str] = []
-    items: list[str] = []
-
-    def flush() -> None:
-        if para:
-            body.append("<p>" + " ".join(_inline(p) for p in para) + "</p>")
-            para.clear()
-        if items:
-            body.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in items) + "</ul>")
-            items.clear()
-
-    i = 0
-    while i < len(lines):
-        line = lines[i].rstrip()
-        heading = re.match(r"^(#{1,6})\s+(.*)$", line)
-        if not line.strip():
-            flush()
-        elif heading:
-            flush()
-            level = len(heading[1])
-            body.append(f"<h{level}>{_inline(heading[2])}</h{level}>")
-        elif line.lstrip().startswith("|"):
-            flush()
-            block = []
-            while i < len(lines) and lines[i].lstrip().startswith("|"):
-                block.append(lines[i])
-                i += 1
-            has_header = len(block) > 1 and re.fullmatch(r"[\s|:\-]+", block[1]) is not None
-            head = _cells(block[0]) if has_header else None
-            rows = [_cells(b) for b in (block[2:] if has_header else block)]
-            out = ["<table>"]
-            if head:
-                out.append("<thead><tr>" + "".join(f"<th>{_inline(c)}</th>" for c in head))
-                out.append("</tr></thead>")
-            out.append("<tbody>")
-            for r in rows:
-                out.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>")
-            out.append("</tbody></table>")
-            body.append("".join(out))
-            continue
-        elif re.match(r"^\s*[-*]\s+", line):
-            if para:
-                flush()
-            items.append(re.sub(r"^\s*[-*]\s+", "", line))
-        else:
-            if items:
-                flush()
-            para.append(line.strip())
-        i += 1
-    flush()
+    body = _markdown_parser().render(md).rstrip("\n")
     style = (
         "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;"
         "color:#222}table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;"
@@ -269,7 +222,7 @@ def markdown_to_html(md: str, title: str = "softsense report") -> str:
     return (
         '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
         f"<title>{html.escape(title)}</title>\n<style>{style}</style>\n</head>\n<body>\n"
-        + "\n".join(body)
+        + body
         + "\n</body>\n</html>\n"
     )
 

@@ -11,8 +11,7 @@ import torch
 
 from softsense.cli import main
 from softsense.control import LatentController, closed_loop_rollout
-from softsense.experiments.export import DeployedObserver
-from softsense.models import ProprioceptionVAE
+from softsense.models import DeployedObserver, ProprioceptionVAE
 from softsense.robots import crawler2d
 
 

@@ -18,14 +18,13 @@ from softsense.cli import main
 from softsense.data import generate, open_dataset
 from softsense.experiments.config import RunConfig
 from softsense.experiments.export import (
-    DeployedObserver,
     RunFolderError,
     export,
     export_onnx,
     load_observer,
 )
 from softsense.experiments.train import train_run
-from softsense.models import ProprioceptionVAE
+from softsense.models import DeployedObserver, ProprioceptionVAE
 from softsense.placement import Placement
 
 ort = pytest.importorskip("onnxruntime")

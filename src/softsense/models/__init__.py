@@ -1,11 +1,14 @@
-"""Learned models: the PSFE with its sparse sensor selection layer, and task heads."""
+"""Learned models: the PSFE with its sparse sensor selection layer, task heads, and the
+deployed observer (`observer`: raw readings of the placed sensors -> state in SI units)."""
 
+from .observer import DeployedObserver
 from .proprioception import ProprioceptionVAE, kl_divergence, proprioception_loss
 from .psfe import ESTIMATORS, PSFE, SparseSensorSelection, mlp
 from .tactile import TactileLSTM
 
 __all__ = [
     "ESTIMATORS",
+    "DeployedObserver",
     "PSFE",
     "ProprioceptionVAE",
     "SparseSensorSelection",

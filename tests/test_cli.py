@@ -15,8 +15,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from softsense import cli
 from softsense.cli import build_parser, main
+from softsense.cli import sim as cli_sim
 
 
 def test_demo_writes_gif_and_summary(tmp_path, capsys):
@@ -298,7 +298,7 @@ def test_environment_failures_are_one_line(monkeypatch, capsys, error, code):
     def fail(args):
         raise error
 
-    monkeypatch.setattr(cli, "cmd_robots", fail)
+    monkeypatch.setattr(cli_sim, "cmd_robots", fail)
     assert main(["robots"]) == code
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("softsense: error: ")
@@ -315,7 +315,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch, error):
     def fail(args):
         raise error
 
-    monkeypatch.setattr(cli, "cmd_robots", fail)
+    monkeypatch.setattr(cli_sim, "cmd_robots", fail)
     with pytest.raises(type(error)):
         main(["robots"])
 
@@ -324,7 +324,7 @@ def test_multiline_value_error_becomes_one_line(monkeypatch, capsys):
     def fail(args):
         raise ValueError("first line\n  second line")
 
-    monkeypatch.setattr(cli, "cmd_robots", fail)
+    monkeypatch.setattr(cli_sim, "cmd_robots", fail)
     assert main(["robots"]) == 2
     assert capsys.readouterr().err == "softsense: error: first line second line\n"
 

@@ -1,8 +1,9 @@
-"""Argument checking for the ``softsense`` command line, kept cheap to import.
+"""Argument checking shared by the ``softsense`` commands, kept cheap to import.
 
-Nothing here imports Warp, PyTorch or the robot library: building the parser (and so
-``softsense --help``) stays fast. Every check runs while the arguments are parsed, before a
-command starts any work, and a mistake ends in one line on stderr and exit code 2:
+Importing this module imports neither Warp, PyTorch nor the robot library: building the parser
+(and so ``softsense --help``) stays fast. Every check runs while the arguments are parsed, or
+first thing in a command before it starts any work, and a mistake ends in one line on stderr
+and exit code 2:
 
 - `Parser` is an `argparse.ArgumentParser` without abbreviations (``--out`` is never guessed
   from ``--o``) whose errors name the (sub)command and point at its ``--help``.
@@ -11,6 +12,9 @@ command starts any work, and a mistake ends in one line on stderr and exit code 
 - `check_out_dir` / `check_out_file` refuse an output path that cannot be created (an existing
   file where a folder is wanted, a folder where a file is wanted, a parent that is a file or
   is not writable) without creating anything.
+- `check_device` refuses a ``--device`` Warp cannot run on (it imports Warp, only when a
+  device is given).
+- `MAX_*`, `NONNEG`, `POSITIVE`, `SEED` and `WORKERS` are the ranges of the commands' numbers.
 
 The robot and method names below mirror ``softsense.robots.library.ROBOTS`` and
 ``softsense.experiments.config.METHODS`` for help texts only, the dataset kinds
@@ -144,6 +148,20 @@ def float_in(
     return parse
 
 
+# Ranges of the command-line numbers (checked while parsing, before any work starts).
+MAX_RES = 1024  # grid nodes per axis of `demo` (memory and time grow as res^2 and res^3)
+MAX_STEPS = 10_000_000  # simulation steps of one command
+MAX_SECONDS = 600.0  # simulated seconds of one rollout
+MAX_FPS = 1000  # video frames per simulated second
+MAX_IMAGE = 4096  # picture / video edge in pixels
+MAX_COUNT = 1_000_000  # candidates, budgets, seeds, epochs, iterations, ...
+MAX_WORKERS = 1024
+NONNEG = int_in(0, MAX_COUNT)
+POSITIVE = int_in(1, MAX_COUNT)
+SEED = int_in(0, 2**32 - 1)
+WORKERS = int_in(1, MAX_WORKERS)
+
+
 def _clip(text: str, n: int = 40) -> str:
     return text if len(text) <= n else text[:n] + "..."
 
@@ -226,3 +244,20 @@ def stdout_broken() -> int:
     except (OSError, ValueError, AttributeError):
         pass
     return 141
+
+
+def check_device(device: str | None) -> None:
+    """Raise ValueError unless Warp can run on ``device`` here (None: Warp's default)."""
+    if device is None:
+        return
+    import warp as wp
+
+    from .. import sim  # noqa: F401  (quiets Warp before it initialises)
+
+    found = ", ".join(str(d) for d in wp.get_devices())
+    if device.startswith("cuda") and not wp.is_cuda_available():
+        raise ValueError(f"--device {device}: CUDA is not available here; devices here: {found}")
+    try:
+        wp.get_device(device)
+    except (RuntimeError, ValueError) as e:
+        raise ValueError(f"--device {device}: {e}; devices here: {found}") from None

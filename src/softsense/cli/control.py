@@ -1,0 +1,98 @@
+"""``softsense control``: closed-loop walking from tau sensors through the learned observer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .args import MAX_SECONDS, NONNEG, POSITIVE, WORKERS, check_out_dir, float_in, int_in
+
+
+def add_parsers(sub) -> None:
+    """Add ``control`` to ``sub``."""
+    p = sub.add_parser(
+        "control",
+        help="closed-loop walking from tau sensors through the learned observer",
+        description="Train proprioception on ROBOT with a learned placement of --sensors "
+        "sensors (or reuse it), freeze its encoder as the observer, and optimise, through the "
+        "differentiable simulator, a small MLP from the 8-d latent to the actuation, so the "
+        "robot walks towards +x. Compared with a blind controller (constant input) and the "
+        "open-loop sinusoid controller at the same number of iterations. Writes "
+        "OUT/control.json, closed_loop.gif, latent.png and distance.png.",
+    )
+    p.add_argument("robot", help="a legged library robot (biped2d, elephant2d, ...)")
+    p.add_argument("--sensors", type=int_in(1, 400), default=20, help="tau (default: %(default)s)")
+    p.add_argument("--out", default="control-output", help="output folder (default: %(default)s)")
+    p.add_argument(
+        "--seconds",
+        type=float_in(0.0, MAX_SECONDS, lo_open=True),
+        default=0.5,
+        help="simulated time per rollout",
+    )
+    p.add_argument(
+        "--iterations", type=POSITIVE, default=30, help="gradient iterations per controller"
+    )
+    p.add_argument(
+        "--interval",
+        type=float_in(0.0, MAX_SECONDS, lo_open=True),
+        default=0.03,
+        help="control interval in s: each command sets this long a stretch of actuation "
+        "(default %(default)s; with the line hold 30 ms walked biped2d furthest, see "
+        "docs/results.md)",
+    )
+    p.add_argument(
+        "--lr", type=float_in(0.0, lo_open=True), default=0.01, help="Adam learning rate of the MLP"
+    )
+    p.add_argument(
+        "--truncate",
+        type=NONNEG,
+        default=4,
+        help="backpropagate through at most this many control intervals (0: the whole walk; "
+        "the walk is chaotic in the weights, see docs/results.md); default %(default)s",
+    )
+    p.add_argument(
+        "--imitation-noise",
+        type=float_in(0.0),
+        default=0.2,
+        help="the closed loop starts from an imitation of the open-loop gait fitted on latents "
+        "with this much Gaussian noise (fraction of each latent's std; 0: exact fit); "
+        "default %(default)s",
+    )
+    p.add_argument(
+        "--hold",
+        choices=("step", "ramp", "line"),
+        default="line",
+        help="how the actuators follow each command: step (held constant over the interval), "
+        "ramp (linear from the last command, reached at the interval's end) or line (the "
+        "controller sets each interval's start and end value: a line segment without lag); "
+        "default %(default)s",
+    )
+    p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
+    p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
+    p.add_argument("--workers", type=WORKERS, default=None, help="data generation processes")
+    p.set_defaults(func=cmd_control)
+
+
+def cmd_control(args) -> int:
+    check_out_dir(args.out)
+    from ..control.run import run_control
+
+    summary = run_control(
+        args.robot,
+        args.sensors,
+        args.out,
+        seconds=args.seconds,
+        iterations=args.iterations,
+        interval_s=args.interval,
+        lr=args.lr,
+        data=args.data,
+        workers=args.workers,
+        profile=args.profile,
+        truncate=args.truncate or None,
+        imitation_noise=args.imitation_noise,
+        hold=args.hold,
+    )
+    print(f"{'controller':<14}{'distance (cm)':>14}")
+    for name, c in summary["controllers"].items():
+        print(f"{name:<14}{100 * c['final_distance_m']:>14.2f}")
+    print(f"wrote {Path(args.out) / 'control.json'}, closed_loop.gif, latent.png, distance.png")
+    return 0

@@ -1,0 +1,313 @@
+"""``softsense demo``, ``robots``, ``show`` and ``simulate``: the robot library, simulated."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .args import (
+    MAX_FPS,
+    MAX_IMAGE,
+    MAX_RES,
+    MAX_SECONDS,
+    MAX_STEPS,
+    NONNEG,
+    ROBOT_NAMES,
+    SEED,
+    check_device,
+    check_out_dir,
+    check_out_file,
+    float_in,
+    int_in,
+)
+
+
+def add_parsers(sub) -> None:
+    """Add ``demo``, ``robots``, ``show`` and ``simulate`` to ``sub``."""
+    _add_demo(sub)
+    _add_robot_commands(sub)
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="simulate a small actuated soft robot and write a GIF + summary",
+        description="Simulate the 2D crawler under a periodic actuation (2 s of simulated time "
+        "by default) and write OUT/demo.gif and OUT/summary.json.",
+    )
+    p.add_argument("--out", default="demo-output", help="output folder (default: %(default)s)")
+    p.add_argument(
+        "--seconds",
+        type=float_in(0.0, MAX_SECONDS, lo_open=True),
+        default=2.0,
+        help=f"simulated time in s, in (0, {MAX_SECONDS:g}] (default: %(default)s)",
+    )
+    p.add_argument(
+        "--res",
+        type=int_in(8, MAX_RES),
+        default=128,
+        help=f"grid nodes per axis, 8 to {MAX_RES} (default: %(default)s)",
+    )
+    p.add_argument(
+        "--fps", type=int_in(1, MAX_FPS), default=25, help="video frames per simulated second"
+    )
+    p.add_argument("--device", default=None, help="warp device (default: cuda if present)")
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args) -> int:
+    check_out_dir(args.out)
+    check_device(args.device)
+    from ..robots import crawler2d, periodic_actuation
+    from ..sim import as_actuation
+    from ..viz.frames import label_colors, write_video
+    from ..viz.record import record_rollout
+
+    model, state = crawler2d(res=args.res).finalize(device=args.device)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    steps = int(round(args.seconds / model.dt))
+    act = as_actuation(model, periodic_actuation(steps, model.dt, model.num_groups))
+    rec = record_rollout(
+        model,
+        state,
+        act,
+        label_colors(model.group.numpy()),
+        model.domain_size,
+        fps=args.fps,
+        desc="simulating crawler2d",
+    )
+    gif = write_video(out / "demo.gif", rec.frames, fps=args.fps)
+    x0, x1 = state.x.numpy(), rec.final.x.numpy()
+    summary = {
+        "robot": "crawler2d",
+        "particles": model.num_particles,
+        "actuator_groups": model.num_groups,
+        "grid": [model.res] * model.dim,
+        "dt_s": model.dt,
+        "steps": steps,
+        "simulated_s": steps * model.dt,
+        "distance_travelled_m": float(x1[:, 0].mean() - x0[:, 0].mean()),
+        "max_abs_green_strain": rec.max_abs_strain,
+        "wall_time_s": rec.wall_time_s,
+        "particle_steps_per_s": model.num_particles * steps / rec.wall_time_s,
+        "device": str(model.device),
+        "video": str(gif),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {gif} and {out / 'summary.json'}")
+    return 0
+
+
+def _add_robot_commands(sub) -> None:
+    names = ", ".join(ROBOT_NAMES)
+    p = sub.add_parser(
+        "robots",
+        help="list the robot library",
+        description="List the library robots with particle and actuator counts.",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=cmd_robots)
+
+    p = sub.add_parser(
+        "show",
+        help="draw a robot with its actuator groups and candidate sensors",
+        description=f"Draw ROBOT ({names}, or a .toml/.yaml spec file) at rest, coloured by "
+        "actuator group (grey = passive, dark = clamped), with the candidate sensor particles "
+        "marked.",
+    )
+    p.add_argument("robot", help="library name or robot spec file")
+    p.add_argument("--out", default="robot.png", help="PNG to write (default: %(default)s)")
+    p.add_argument(
+        "--candidates", type=NONNEG, default=400, help="candidate sensors to mark (0: none)"
+    )
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the candidate choice")
+    p.add_argument("--size", type=int_in(16, MAX_IMAGE), default=512, help="image edge in pixels")
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a robot under its default periodic actuation",
+        description=f"Simulate ROBOT ({names}, or a spec file) under its default periodic "
+        "actuation and write a video (.gif or .mp4) plus a JSON summary (distance travelled, "
+        "max strain, wall time).",
+    )
+    p.add_argument("robot", help="library name or robot spec file")
+    p.add_argument(
+        "--steps",
+        type=int_in(1, MAX_STEPS),
+        default=None,
+        help=f"steps to simulate, 1 to {MAX_STEPS} (default: 2 s)",
+    )
+    p.add_argument("--out", default="run.gif", help="video to write (default: %(default)s)")
+    p.add_argument("--summary", default=None, help="JSON summary path (default: next to --out)")
+    p.add_argument(
+        "--amplitude", type=float_in(), default=None, help="actuation amplitude override"
+    )
+    p.add_argument(
+        "--fps", type=int_in(1, MAX_FPS), default=25, help="video frames per simulated second"
+    )
+    p.add_argument("--size", type=int_in(16, MAX_IMAGE), default=384, help="video edge in pixels")
+    p.add_argument(
+        "--color",
+        default="group",
+        help="colour particles by: group (actuators), speed, or a sensor channel "
+        "(strain_xx, strain_yy, [strain_zz,] rate_xx, ...); default: %(default)s",
+    )
+    p.add_argument("--device", default=None, help="warp device (default: cuda if present)")
+    p.set_defaults(func=cmd_simulate)
+
+
+def _load_robot(name: str):
+    from ..robots.library import ROBOTS, make_robot
+
+    if name in ROBOTS:
+        return make_robot(name)
+    path = Path(name)
+    if path.suffix.lower() in (".toml", ".yaml", ".yml"):
+        if not path.exists():
+            raise ValueError(f"robot spec file {path} does not exist")
+        from ..robots.spec import load_robot_spec
+
+        return load_robot_spec(path)
+    raise ValueError(
+        f"unknown robot {name!r}; available: {', '.join(ROBOTS)} or a .toml/.yaml spec"
+    )
+
+
+def _robot_colors(robot):
+    import numpy as np
+
+    from ..viz.frames import label_colors
+
+    colors = label_colors(robot.group)
+    colors[robot.clamped] = np.array([60, 60, 60], np.uint8)
+    return colors
+
+
+def cmd_robots(args) -> int:
+    from ..robots.library import ARMS, ROBOTS, make_robot
+
+    rows = []
+    for name in ROBOTS:
+        r = make_robot(name)
+        rows.append(
+            {
+                "name": name,
+                "dim": r.dim,
+                "particles": r.num_particles,
+                "actuator_groups": r.num_groups,
+                "clamped": int(r.clamped.sum()),
+                "kind": "arm"
+                if name in ARMS
+                else ("gripper" if name.startswith("gripper") else "legged"),
+                "frequency_hz": r.frequency,
+                "size_m": [round(float(e), 3) for e in r.extent],
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(
+        f"{'robot':<13}{'dim':>4}{'particles':>11}{'actuators':>11}{'clamped':>9}  kind     size (m)"
+    )
+    for r in rows:
+        size = " x ".join(f"{e:.2f}" for e in r["size_m"])
+        print(
+            f"{r['name']:<13}{r['dim']:>4}{r['particles']:>11}{r['actuator_groups']:>11}"
+            f"{r['clamped']:>9}  {r['kind']:<8} {size}"
+        )
+    return 0
+
+
+def cmd_show(args) -> int:
+    import imageio.v3 as iio
+
+    from ..sensing.candidates import choose_candidates
+    from ..viz.frames import render_frame, view_box
+
+    check_out_file(args.out)
+    robot = _load_robot(args.robot)
+    markers = None
+    if args.candidates > 0:
+        markers = choose_candidates(
+            robot.num_particles, args.candidates, seed=args.seed, exclude=robot.clamped_indices
+        )
+    img = render_frame(
+        robot.x,
+        _robot_colors(robot),
+        view_box(robot.x),
+        size=args.size,
+        ground=0.0,
+        radius=max(1, args.size // 256),
+        markers=markers,
+    )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(out, img)
+    n = 0 if markers is None else len(markers)
+    print(
+        f"wrote {out}: {robot.name}, {robot.num_particles} particles, {robot.num_groups} "
+        f"actuator groups, {n} candidate sensors marked"
+    )
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+
+    from ..sim import as_actuation
+    from ..viz.frames import view_box, write_video
+    from ..viz.record import color_by, record_rollout
+
+    check_out_file(args.out)
+    check_out_file(args.summary, "--summary")
+    check_device(args.device)
+    robot = _load_robot(args.robot)
+    # Groups as in `show` (clamped particles dark); other fields through color_by.
+    paint = (
+        _robot_colors(robot)
+        if args.color == "group"
+        else color_by(args.color, robot.group, robot.dim)
+    )
+    model, state = robot.finalize(device=args.device)
+    steps = args.steps if args.steps is not None else int(round(2.0 / model.dt))
+    act = as_actuation(model, robot.periodic_actuation(steps, model.dt, amplitude=args.amplitude))
+    x0 = state.x.numpy()
+    lo, edge = view_box(x0, margin=0.6)
+    lo[1] = model.ground_height - 0.08 * edge  # keep the ground in view
+    legged = not robot.clamped.any()
+    rec = record_rollout(
+        model,
+        state,
+        act,
+        paint,
+        (lo, edge),
+        fps=args.fps,
+        size=args.size,
+        desc=f"simulating {robot.name}",
+        follow=legged,
+    )
+    out = write_video(args.out, rec.frames, fps=args.fps)
+    x1 = rec.final.x.numpy()
+    free = ~robot.clamped if len(robot.clamped) == model.num_particles else np.ones(len(x1), bool)
+    summary = {
+        "robot": robot.name,
+        "particles": model.num_particles,
+        "actuator_groups": model.num_groups,
+        "steps": steps,
+        "dt_s": model.dt,
+        "simulated_s": steps * model.dt,
+        "distance_travelled_m": float(x1[:, 0].mean() - x0[:, 0].mean()),
+        "max_displacement_m": float(np.linalg.norm(x1[free] - x0[free], axis=1).max()),
+        "max_abs_green_strain": rec.max_abs_strain,
+        "wall_time_s": rec.wall_time_s,
+        "device": str(model.device),
+        "video": str(out),
+    }
+    summary_path = Path(args.summary) if args.summary else out.with_suffix(".json")
+    summary_path.write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {out} and {summary_path}")
+    return 0

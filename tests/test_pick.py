@@ -500,3 +500,91 @@ def test_bad_picker_arguments_are_value_errors(tmp_path, kwargs, match):
     with pytest.raises(ValueError, match=match):
         serve_picker(ROBOT, BUDGET, out, **kwargs)
     assert not out.exists()
+
+
+def _tiny_pick_data():
+    """A `PickData` of 3 candidates without simulating anything (page tests only)."""
+    from softsense.viz.pick import PickData
+
+    return PickData(
+        robot="biped2d",
+        dim=2,
+        budget=2,
+        candidates=np.arange(3),
+        rest_positions=np.zeros((3, 2)),
+        dots=np.zeros((3, 3)),
+        image="data:image/png;base64,",
+        width=4,
+        height=4,
+        video=None,
+        video_seconds=0.0,
+    )
+
+
+def test_page_files_are_package_data_inlined_into_one_page():
+    from importlib.resources import files
+
+    from softsense.viz.pick.page import ASSETS, asset, render_page
+
+    for name in ASSETS:
+        assert files("softsense.viz.pick").joinpath(name).read_text(encoding="utf-8") == asset(name)
+    # Inlined as they are: a closing tag inside them would end the <style>/<script> early.
+    assert "</style" not in asset("page.css") and "</script" not in asset("page.js")
+    page = render_page(_tiny_pick_data(), participant='A <b>"x"</b>')
+    assert asset("page.css") in page and asset("page.js") in page
+    assert "0 of 2 chosen" in page and "of the 3 candidate sites" in page
+    assert 'value="A &lt;b&gt;&quot;x&quot;&lt;/b&gt;"' in page
+    assert "$" not in page.replace(asset("page.js"), "")  # every placeholder filled
+    with pytest.raises(ValueError, match="page.html"):
+        asset("../pyproject.toml")
+
+
+def test_built_wheel_carries_the_page_files_and_renders_from_them(tmp_path):
+    """A regular (non-editable) install: build the wheel from a copy of the project, unpack
+    it outside the repository and render the page there."""
+    import hashlib
+    import sys
+    import zipfile
+
+    from softsense.viz.pick.page import ASSETS, render_page
+
+    root = Path(__file__).resolve().parents[1]
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy(root / name, proj / name)
+    shutil.copytree(
+        root / "src", proj / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info")
+    )
+    build = "import sys; from setuptools import build_meta; build_meta.build_wheel(sys.argv[1])"
+    subprocess.run(
+        [sys.executable, "-c", build, str(tmp_path / "dist")],
+        cwd=proj,
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = (tmp_path / "dist").glob("softsense-*.whl")
+    site = tmp_path / "site"
+    with zipfile.ZipFile(wheel) as z:
+        assert {f"softsense/viz/pick/{n}" for n in ASSETS} <= set(z.namelist())
+        z.extractall(site)
+    script = (
+        "import hashlib, sys; sys.path.insert(0, 'tests'); import numpy as np\n"
+        "import softsense.viz.pick as pick\n"
+        "from test_pick import _tiny_pick_data\n"
+        "print(pick.__file__)\n"
+        "print(hashlib.sha256(pick.render_page(_tiny_pick_data()).encode()).hexdigest())\n"
+    )
+    (tmp_path / "tests").mkdir()
+    shutil.copy(Path(__file__), tmp_path / "tests" / "test_pick.py")
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    got = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+    assert Path(got[-2]).is_relative_to(site)  # the unpacked wheel, not the repository
+    assert got[-1] == hashlib.sha256(render_page(_tiny_pick_data()).encode()).hexdigest()

@@ -11,8 +11,20 @@ import os
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-#: Every placement method an experiment can compare (``learned`` is Algorithm 1).
-METHODS = ("learned", "random", "qr", "variance", "farthest_point", "manual", "full")
+# The placement methods an experiment can compare (``learned`` is Algorithm 1): one registry,
+# `softsense.placement.methods`; re-exported here for the callers of `METHODS`.
+from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
+
+__all__ = [
+    "METHODS",
+    "READING_SCALES",
+    "TASK_DEFAULTS",
+    "GridConfig",
+    "RunConfig",
+    "check_output_folder",
+    "task_settings",
+    "validate_grid",
+]
 
 #: How the network's input readings are standardised (`RunConfig.reading_scale`).
 READING_SCALES = ("channel", "sensor")
@@ -149,18 +161,18 @@ class RunConfig:
                 setattr(self, key, value)
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
-        if self.method == "manual" and not self.manual:
+        if self.method == MANUAL and not self.manual:
             raise ValueError("method 'manual' needs a placement JSON file (manual=...)")
         if not 0.0 < self.init_theta < 1.0:
             raise ValueError(f"init_theta must lie in (0, 1), got {self.init_theta}")
         _check_numbers(self)
         _check_choices(self)
-        if self.method == "learned" and self.epochs < 1:
+        if self.method == LEARNED and self.epochs < 1:
             raise ValueError(
                 f"epochs must be >= 1 for the learned method (it is scored on its fine-tuning "
                 f"epochs), got {self.epochs}"
             )
-        if self.method != "learned" and self.fixed_epochs < 1:
+        if self.method != LEARNED and self.fixed_epochs < 1:
             raise ValueError(
                 "a fixed placement trains warmup_epochs + max_sparsify_epochs + epochs epochs; "
                 f"they add up to {self.fixed_epochs}, need >= 1"
@@ -368,7 +380,7 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
             )
         candidates = profiles[grid.profile].candidates
         too_many = [b for b in budgets if b > candidates]
-        if too_many and any(m != "full" for m in methods):
+        if too_many and any(m != FULL for m in methods):
             raise ValueError(
                 f"budgets {too_many} exceed the {candidates} candidate sensors of the "
                 f"{grid.profile!r} {task} profile; choose budgets from 1 to {candidates}"
@@ -389,10 +401,10 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
                 seed=grid.seeds - 1,
                 data="",
                 task=task,
-                manual="manual.json" if method == "manual" else None,
+                manual="manual.json" if method == MANUAL else None,
                 **task_settings(task, grid.run),
             )
-    if "manual" in methods:
+    if MANUAL in methods:
         _check_manual(grid, tasks)
     check_output_folder(grid.out, "out (--out)")
     if grid.data_dir:

@@ -20,7 +20,8 @@ from tqdm import tqdm
 
 from ..data.store import settings_differences
 from ..parallel import pool_results, ray_results
-from .config import METHODS, GridConfig, RunConfig, task_settings, validate_grid
+from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
+from .config import GridConfig, RunConfig, task_settings, validate_grid
 from .layout import is_done, read_json, run_dir, write_json
 
 
@@ -68,17 +69,17 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
     if grid.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {grid.seeds}")
     runs = []
-    order = sorted(grid.methods, key=lambda m: m != "learned")
+    order = sorted(grid.methods, key=lambda m: m != LEARNED)
     for task, robot, problem in _problems(grid):
         settings = task_settings(task, grid.run)
         candidates = _candidates(task, grid.profile)
         data = str(dataset_path(grid, problem))
         for method in order:
-            budgets = [candidates] if method == "full" else grid.budgets
+            budgets = [candidates] if method == FULL else grid.budgets
             for budget in budgets:
                 for seed in range(grid.seeds):
                     manual = None
-                    if method == "manual":
+                    if method == MANUAL:
                         manual = str(_manual_file(grid, problem, budget))
                     runs.append(
                         RunConfig(
@@ -150,7 +151,7 @@ def stale_reason(cfg: RunConfig, folder: Path) -> str | None:
     differences = settings_differences(asdict(cfg), stored)
     if differences:
         return "; ".join(differences)
-    if cfg.method != "learned" and trained is not None and trained != cfg.fixed_epochs:
+    if cfg.method != LEARNED and trained is not None and trained != cfg.fixed_epochs:
         return f"trained {trained} epochs, a fixed placement now trains {cfg.fixed_epochs}"
     return None
 

@@ -25,18 +25,35 @@ from pathlib import Path
 
 import numpy as np
 
+# The method names and their table order live in the placement registry; FULL (every
+# candidate: its tau is N, the per-robot floor), RANDOM (what `gap_closed` measures from),
+# METHOD_ORDER and method_sort_key are importable from here too.
+from ..placement.methods import FULL, LEARNED, METHOD_ORDER, RANDOM, method_sort_key
 from .layout import finished_runs, read_json
+
+__all__ = [
+    "FULL",
+    "HEADLINE_METRIC",
+    "METHOD_ORDER",
+    "RANDOM",
+    "REFERENCE",
+    "AggregateRow",
+    "Comparison",
+    "GapClosed",
+    "RunRecord",
+    "aggregate",
+    "compare",
+    "full_means",
+    "gap_closed",
+    "load_run",
+    "load_runs",
+    "method_sort_key",
+]
 
 #: The headline metric of the tables (see `layout.METRIC_KEYS`).
 HEADLINE_METRIC = "test_error_at_best_val"
-#: Method whose folder holds every candidate; its tau is N, it is the per-robot floor.
-FULL = "full"
 #: Method that `compare` tests against the others by default.
-REFERENCE = "learned"
-#: Method that `gap_closed` measures from.
-RANDOM = "random"
-#: Preferred column order of the tables; unknown methods follow alphabetically, then ``full``.
-METHOD_ORDER = ("learned", "random", "qr", "variance", "farthest_point", "manual")
+REFERENCE = LEARNED
 
 _RUN_PATH = re.compile(r"tau(?P<tau>-?\d+)$"), re.compile(r"seed(?P<seed>-?\d+)$")
 
@@ -153,15 +170,6 @@ class GapClosed:
     method_mean: float
     random_mean: float
     full_mean: float
-
-
-def method_sort_key(method: str) -> tuple[int, str]:
-    """Sort key that puts methods in `METHOD_ORDER`, then others alphabetically, ``full`` last."""
-    if method in METHOD_ORDER:
-        return (METHOD_ORDER.index(method), "")
-    if method == FULL:
-        return (len(METHOD_ORDER) + 2, "")
-    return (len(METHOD_ORDER) + 1, method)
 
 
 def _curves_as_columns(curves: object) -> dict[str, list]:

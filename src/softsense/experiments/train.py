@@ -1,10 +1,11 @@
 """Train one run (`RunConfig`) of any task (`tasks`) and write its folder (see `layout`).
 
-The placement: Algorithm 1 (``learned``, via `CoLearner`) or a fixed strategy
-(`softsense.placement.baselines`, fitted on the training split only) whose placement then
-trains the same network for `RunConfig.fixed_epochs` epochs (as many as a learned run may train
-in all). Every epoch is checkpointed; an interrupted run resumes at the next epoch and ends
-with the numbers of an uninterrupted one.
+The placement: the run's method (`softsense.placement.methods`, one path for all of them):
+Algorithm 1 (``learned``, via `CoLearner`) or a fixed strategy (`softsense.placement.baselines`,
+fitted on the training split only) whose placement then trains the same network for
+`RunConfig.fixed_epochs` epochs (as many as a learned run may train in all). Every epoch is
+checkpointed; an interrupted run resumes at the next epoch and ends with the numbers of an
+uninterrupted one.
 
 The checkpoint (``checkpoint.pt``) holds only tensors, state dicts, numbers, strings and lists
 or dicts of those, and is read with ``torch.load(..., weights_only=True)``: a run folder
@@ -28,6 +29,7 @@ placement trains as long as a learned run may, often long past its best epoch.
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from dataclasses import asdict
@@ -36,8 +38,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..placement import CoLearner, CoLearningConfig, Placement
-from ..placement.baselines import ManualPlacement, PlacementData, make_strategy
+from ..placement.baselines import PlacementData
+from ..placement.learned import CoLearningConfig
+from ..placement.methods import FixedPlacement, PlacementMethod, make_method
+from ..placement.placement import Placement
 from .config import RunConfig
 from .layout import load_problem, write_json
 from .tasks import TaskData, latent_traversal, make_task
@@ -48,6 +52,7 @@ __all__ = [
     "fixed_placement",
     "latent_traversal",
     "load_task_data",
+    "placement_data",
     "set_aside",
     "train_run",
 ]
@@ -67,15 +72,18 @@ def load_task_data(cfg: RunConfig) -> TaskData:
     return make_task(cfg.task).load(cfg)
 
 
+def placement_data(cfg: RunConfig, data: TaskData) -> PlacementData:
+    """What a fixed strategy may look at: the training split's readings and the candidates."""
+    return PlacementData(readings=data.readings_train, rest_positions=data.rest, robot=cfg.robot)
+
+
 def fixed_placement(cfg: RunConfig, data: TaskData) -> Placement:
     """The placement of a non-learned method, from the training split only."""
-    n = data.num_candidates
-    pdata = PlacementData(readings=data.readings_train, rest_positions=data.rest, robot=cfg.robot)
-    if cfg.method == "manual":
-        return ManualPlacement(cfg.manual).fit(pdata, cfg.budget, cfg.seed)
-    if cfg.method == "full":
-        return make_strategy("full").fit(pdata, n, cfg.seed)
-    return make_strategy(cfg.method).fit(pdata, cfg.budget, cfg.seed)
+    method = make_method(cfg.method, cfg.manual)
+    if not isinstance(method, FixedPlacement):
+        raise ValueError(f"method {cfg.method!r} places its sensors while it trains")
+    budget = method.budget(cfg.budget, data.num_candidates)
+    return method.strategy.fit(placement_data(cfg, data), budget, cfg.seed)
 
 
 def train_run(
@@ -121,8 +129,9 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
     if ckpt.exists():
         bar.phase("reading checkpoint")
         state = _read_checkpoint(ckpt, bad_checkpoint)
-    bar.phase("placing sensors" if cfg.method != "learned" else "building")
-    model, learner = _build(cfg, task, data, bar)
+    method = make_method(cfg.method, cfg.manual)
+    bar.phase(method.preparing)
+    model, learner = _build(cfg, method, task, data, bar)
     curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
     start = time.perf_counter()
     elapsed = 0.0
@@ -134,9 +143,8 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
             problem = f"does not fit this run ({type(err).__name__}: {_one_line(err)})"
             _bad_checkpoint(ckpt, problem, bad_checkpoint)
-            model, learner = _build(
-                cfg, task, data, bar
-            )  # from scratch: the half-loaded one is gone
+            # from scratch: the half-loaded one is gone
+            model, learner = _build(cfg, method, task, data, bar)
             curves = {k: [] for k in curves}
             elapsed, best = 0.0, None
     bar.training(len(curves["phase"]))
@@ -176,17 +184,19 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
             return None
     bar.phase("scoring")
     wall = elapsed + time.perf_counter() - start
-    return _finish(cfg, folder, task, model, learner, data, curves, wall, best)
+    return _finish(cfg, method, folder, task, model, learner, data, curves, wall, best)
 
 
-def _build(cfg: RunConfig, task, data: TaskData, bar: _Progress | None = None):
+def _build(
+    cfg: RunConfig, method: PlacementMethod, task, data: TaskData, bar: _Progress | None = None
+):
     """(model, learner) of a run that starts from scratch: seeded, so building twice gives the
-    same network, placement and random stream."""
+    same network, placement and random stream. Every method goes through
+    `PlacementMethod.learner` with Algorithm 1's settings (a fixed one trains from phase 2)."""
     n = data.num_candidates
     torch.manual_seed(cfg.seed)
     model = task.build(cfg, data, float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))))
-    learned = cfg.method == "learned"
-    budget = n if cfg.method == "full" else cfg.budget
+    budget = method.budget(cfg.budget, n)
     if budget > n:
         raise ValueError(f"budget {budget} exceeds the {n} candidates of {cfg.data}")
     colearn = CoLearningConfig(
@@ -195,20 +205,18 @@ def _build(cfg: RunConfig, task, data: TaskData, bar: _Progress | None = None):
         w_s_growth=cfg.w_s_growth,
         lr=cfg.lr,
         logit_lr=cfg.logit_lr,
-        warmup_epochs=cfg.warmup_epochs if learned else 0,
+        warmup_epochs=cfg.warmup_epochs,
         max_sparsify_epochs=cfg.max_sparsify_epochs,
-        finetune_epochs=cfg.epochs if learned else cfg.fixed_epochs,
+        finetune_epochs=cfg.epochs,
         seed=cfg.seed,
         rounding=cfg.rounding,
         greedy_pool=cfg.greedy_pool,
     )
-    mask = None
-    if not learned:
-        mask = torch.from_numpy(fixed_placement(cfg, data).mask(n))
-    score = _training_score(task, model, data) if learned else None
-    if score is not None and bar is not None:
+    score = _training_score(task, model, data)
+    if bar is not None:
         score = bar.counting(score, "rounding: placements scored")
-    return model, CoLearner(model, task.loss(cfg), colearn, fixed_mask=mask, score=score)
+    pdata = placement_data(cfg, data)
+    return model, method.learner(model, task.loss(cfg), colearn, pdata, cfg.seed, score)
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -373,12 +381,17 @@ def _training_score(task, model, data: TaskData):
     """``score(mask)`` for greedy rounding: the task's score (`tasks`: the error, or the loss
     for tactile tasks) with ``mask`` on an evenly spaced subset of the training split (512
     frames or 64 grasps) -- training data only, like every other placement strategy, so the
-    test split stays unseen."""
-    x, y = data.points["train"], data.targets["train"]
-    limit = 512 if x.dim() == 3 else 64
-    idx = torch.linspace(0, len(x) - 1, min(limit, len(x))).round().long()
-    x, y = x[idx], y[idx]
-    return lambda mask: task.score(model, x, y, mask)
+    test split stays unseen. The subset is taken on the first call: a method that never
+    rounds (a fixed placement) never copies it."""
+
+    @functools.cache
+    def subset() -> tuple[torch.Tensor, torch.Tensor]:
+        x, y = data.points["train"], data.targets["train"]
+        limit = 512 if x.dim() == 3 else 64
+        idx = torch.linspace(0, len(x) - 1, min(limit, len(x))).round().long()
+        return x[idx], y[idx]
+
+    return lambda mask: task.score(model, *subset(), mask)
 
 
 def _noisy(points: torch.Tensor, cfg: RunConfig, generator=None) -> torch.Tensor:
@@ -401,11 +414,9 @@ def _noisy_eval_splits(data: TaskData, cfg: RunConfig) -> None:
         data.points[split] = _noisy(data.points[split], cfg, gen)
 
 
-def _finish(cfg, folder, task, model, learner, data, curves, wall, kept) -> dict:
-    placement = learner.placement(cfg.robot, cfg.method)
+def _finish(cfg, method, folder, task, model, learner, data, curves, wall, kept) -> dict:
+    placement = method.placement(learner, cfg.robot, cfg.seed)
     placement.rest_positions = data.rest[placement.indices].round(6).tolist()
-    if cfg.method != "learned":
-        placement.settings = {"training": "fixed placement", "seed": cfg.seed}
     placement.save(folder / "placement.json")
     phase = np.asarray(curves["phase"])
     scored = np.nonzero(phase == 2)[0]  # epochs with the final placement
@@ -432,11 +443,10 @@ def _finish(cfg, folder, task, model, learner, data, curves, wall, kept) -> dict
         metrics["model_epoch"] = len(phase) - 1
     metrics.update(task.finish(model, data, folder))
     metrics["contributions"] = contributions(task, model, data, placement.indices)
-    if cfg.method == "learned":
-        metrics["converged"] = bool(learner.converged)
-        metrics["phase1_epochs"] = int(learner.phase1_epochs)
-        metrics["padded"] = int(learner.padded)
-        np.save(folder / "theta.npy", np.stack(learner.thetas).astype(np.float32))
+    extra, arrays = method.results(learner)
+    metrics.update(extra)
+    for name, array in arrays.items():
+        np.save(folder / f"{name}.npy", array)
     write_json(folder / "curves.json", curves)
     write_json(folder / "metrics.json", metrics)
     torch.save(model.state_dict(), folder / "model.pt")

@@ -1,51 +1,62 @@
-"""Sensor placement strategies; every one produces a `Placement`.
+"""Sensor placement: every method produces a `Placement`, and one registry names them all.
 
 `Placement` (JSON, the human baseline's format); the learned strategy, the paper's
 Algorithm 1 (`CoLearner` / `co_learn`: sparsify, round to exactly tau (`round_to_budget`, or
-`greedy_round`), fine-tune; shown on a
-planted problem in the tests to recover the informative sensors and beat random). The baselines of issue 5 (`baselines`: random, full, QR via PySensors,
-variance, farthest point, manual JSON) share one interface: ``make_strategy(name).fit(
-PlacementData(...), budget, seed) -> Placement``.
+`greedy_round`), fine-tune; shown on a planted problem in the tests to recover the informative
+sensors and beat random). The baselines of issue 5 (`baselines`: random, full, QR via
+PySensors, variance, farthest point, manual JSON) share one interface: ``make_strategy(name).fit(
+PlacementData(...), budget, seed) -> Placement``. `methods` is the registry of method names
+(`METHODS`, `method_sort_key`) and wraps Algorithm 1 and the fixed strategies behind one
+interface for training runs (`make_method`).
+
+Names are loaded on first use (PEP 562), so the registry and the baselines can be imported
+without torch.
 """
 
-from .baselines import (
-    STRATEGIES,
-    FarthestPointPlacement,
-    FullPlacement,
-    ManualPlacement,
-    PlacementData,
-    PlacementStrategy,
-    QRPlacement,
-    RandomPlacement,
-    VariancePlacement,
-    make_strategy,
-)
-from .learned import (
-    CoLearner,
-    CoLearningConfig,
-    CoLearningResult,
-    co_learn,
-    greedy_round,
-    round_to_budget,
-)
-from .placement import Placement
+from __future__ import annotations
 
-__all__ = [
-    "STRATEGIES",
-    "CoLearner",
-    "CoLearningConfig",
-    "CoLearningResult",
-    "FarthestPointPlacement",
-    "FullPlacement",
-    "ManualPlacement",
-    "Placement",
-    "PlacementData",
-    "PlacementStrategy",
-    "QRPlacement",
-    "RandomPlacement",
-    "VariancePlacement",
-    "co_learn",
-    "greedy_round",
-    "make_strategy",
-    "round_to_budget",
-]
+import importlib
+
+#: Public name -> the submodule that defines it.
+_EXPORTS = {
+    "STRATEGIES": "baselines",
+    "FarthestPointPlacement": "baselines",
+    "FullPlacement": "baselines",
+    "ManualPlacement": "baselines",
+    "PlacementData": "baselines",
+    "PlacementStrategy": "baselines",
+    "QRPlacement": "baselines",
+    "RandomPlacement": "baselines",
+    "VariancePlacement": "baselines",
+    "make_strategy": "baselines",
+    "CoLearner": "learned",
+    "CoLearningConfig": "learned",
+    "CoLearningResult": "learned",
+    "co_learn": "learned",
+    "greedy_round": "learned",
+    "round_to_budget": "learned",
+    "FULL": "methods",
+    "LEARNED": "methods",
+    "METHODS": "methods",
+    "FixedPlacement": "methods",
+    "LearnedPlacement": "methods",
+    "PlacementMethod": "methods",
+    "make_method": "methods",
+    "method_sort_key": "methods",
+    "Placement": "placement",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    """The public names of the submodules, imported when first asked for."""
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -87,6 +87,13 @@ class CoLearningConfig:
                 f"greedy_pool must be >= 0 (0: every candidate), got {self.greedy_pool}"
             )
 
+    @property
+    def max_epochs(self) -> int:
+        """The most epochs Algorithm 1 can train: ``warmup_epochs + max_sparsify_epochs +
+        finetune_epochs``. A fixed placement trains this long (`methods.FixedPlacement`): a
+        learned run's network has trained through phases 0 and 1 before its fine-tuning."""
+        return self.warmup_epochs + self.max_sparsify_epochs + self.finetune_epochs
+
 
 @dataclass
 class CoLearningResult:

@@ -94,7 +94,7 @@ def convergence_plot(records: Iterable, robot: str, tau: int, path: str | Path) 
     Args:
         records: `softsense.experiments.stats.RunRecord` objects (any robots and taus).
     """
-    from softsense.experiments.stats import FULL, method_sort_key
+    from softsense.placement.methods import FULL, method_sort_key
 
     curves: dict[str, list[np.ndarray]] = defaultdict(list)
     for r in records:

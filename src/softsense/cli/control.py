@@ -74,7 +74,7 @@ def add_parsers(sub) -> None:
 
 def cmd_control(args) -> int:
     check_out_dir(args.out)
-    from ..control.run import run_control
+    from ..experiments.control_run import run_control
 
     summary = run_control(
         args.robot,

@@ -1,0 +1,164 @@
+"""``softsense control ROBOT --sensors TAU``: the whole closed-loop experiment of Section VI.
+
+An application, so it lives with the experiments: it generates data, trains an observer
+(`train_run`) and draws pictures; `softsense.control` holds only the controllers and their
+optimisation.
+
+1. the robot's motion dataset (``quick`` profile by default; generated or reused);
+2. a proprioception run with the learned placement of ``TAU`` sensors (`train_run`; reused if
+   finished) -- its frozen encoder is the observer;
+3. three controllers optimised for the distance walked in ``seconds`` with the same number of
+   gradient iterations (the closed-loop ones backpropagate through at most ``truncate``
+   control intervals, see `optimise_closed_loop`): the open-loop sinusoid controller; the
+   closed loop (latent -> MLP, which sets a line segment of actuation per control interval
+   with the default ``hold="line"``), started from an imitation of that open-loop gait (`imitate`,
+   fitted on latents with ``imitation_noise`` Gaussian noise so the controller is smooth
+   around the gait); and the blind one (constant input -> MLP) from scratch;
+4. ``OUT/control.json`` (distances per iteration, settings), ``OUT/closed_loop.gif`` (the
+   closed-loop walk, sensors marked), ``OUT/latent.png`` (the latent trajectory, first two
+   principal components: a cyclic gait draws a loop) and ``OUT/distance.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..control.closed_loop import imitate, optimise_closed_loop, optimise_open_loop
+from ..data import generate, open_dataset
+from ..placement.placement import Placement
+from ..robots import make_robot
+from .config import RunConfig
+from .export import load_observer
+from .layout import is_done
+from .train import train_run
+
+
+def run_control(
+    robot_name: str = "biped2d",
+    sensors: int = 20,
+    out: str | Path = "control-output",
+    seconds: float = 0.5,
+    iterations: int = 30,
+    interval_s: float = 0.03,
+    lr: float = 0.01,
+    data: str | None = None,
+    workers: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    profile: str = "quick",
+    truncate: int | None = 4,
+    imitation_noise: float = 0.2,
+    hold: str = "line",
+) -> dict:
+    """Run the experiment into ``out``; returns the summary written to ``control.json``."""
+    from tqdm import tqdm
+
+    robot = make_robot(robot_name)
+    if robot.clamped.any():
+        raise ValueError(
+            f"{robot_name} is fixed to the ground; closed-loop walking needs a legged robot"
+        )
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = data or str(out / "data" / f"{robot_name}-motion-{profile}.zarr")
+    generate("motion", data, profile=profile, robot=robot_name, workers=workers, progress=progress)
+    run_dir = out / "observer"
+    cfg = RunConfig(robot=robot_name, method="learned", budget=sensors, seed=seed, data=data)
+    if not is_done(run_dir):
+        # As in a grid: an unreadable checkpoint is set aside (with a warning) and retrained.
+        train_run(cfg, run_dir, progress=progress, bad_checkpoint="retrain")
+    observer = load_observer(run_dir, ("latent",))
+    placement = Placement.load(run_dir / "placement.json")
+    candidates = np.asarray(open_dataset(data).meta["candidates"], np.int64)
+    particles = candidates[placement.indices]  # the sensors' particle indices
+    model, state = robot.finalize()
+    steps = int(round(seconds / model.dt))
+    interval = max(1, int(round(interval_s / model.dt)))
+    results = {}
+    bar = tqdm(total=iterations, desc="open-loop controller", unit="it", disable=not progress)
+    t0 = time.perf_counter()
+    res = optimise_open_loop(
+        robot, model, state, steps, iterations, seed=seed,
+        progress=lambda d: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
+    )  # fmt: skip
+    bar.close()
+    results["open_loop"] = (res, time.perf_counter() - t0)
+    # The closed loop starts from the open-loop gait, imitated from the observer's latents
+    # (see `imitate`), then learns through the simulator; the blind one from scratch.
+    t0 = time.perf_counter()
+    start, fit_rms = imitate(
+        model, state, observer, particles, res.actuation, interval, seed=seed,
+        input_noise=imitation_noise, hold=hold,
+    )  # fmt: skip
+    imitation_s = time.perf_counter() - t0
+    for name, blind in (("closed_loop", False), ("blind", True)):
+        bar = tqdm(total=iterations, desc=f"{name} controller", unit="it", disable=not progress)
+        t0 = time.perf_counter()
+        res = optimise_closed_loop(
+            model, state, observer, particles, steps, interval, iterations, lr, blind, seed,
+            progress=lambda d, bar=bar: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
+            controller=None if blind else start, truncate=truncate, hold=hold,
+        )  # fmt: skip
+        bar.close()
+        results[name] = (res, time.perf_counter() - t0 + (0 if blind else imitation_s))
+    summary = {
+        "robot": robot_name,
+        "sensors": sensors,
+        "sensor_particles": particles.tolist(),
+        "simulated_s": steps * model.dt,
+        "control_interval_s": interval * model.dt,
+        "iterations": iterations,
+        "observer_run": str(run_dir),
+        "observer_config": asdict(cfg),
+        "closed_loop_start": "imitation of the optimised open-loop gait from the latents",
+        "truncate_intervals": truncate,
+        "imitation_input_noise": imitation_noise,
+        "hold": hold,
+        "imitation_rms_actuation": fit_rms,
+        "controllers": {
+            name: {
+                "final_distance_m": r.distance[-1],
+                "distance_per_iteration_m": r.distance[:-1],
+                "wall_s": wall,
+                "settings": r.settings,
+            }
+            for name, (r, wall) in results.items()
+        },
+    }
+    (out / "control.json").write_text(json.dumps(summary, indent=2))
+    closed = results["closed_loop"][0]
+    _pictures(robot, model, state, closed, results, particles, out)
+    return summary
+
+
+def _pictures(robot, model, state, closed, results, particles, out: Path) -> None:
+    from ..sim import as_actuation
+    from ..viz.frames import label_colors, view_box, write_video
+    from ..viz.plots import curves_plot, latent_trajectory_plot
+    from ..viz.record import record_rollout
+
+    x0 = state.x.numpy()
+    lo, edge = view_box(x0, margin=0.6)
+    lo[1] = model.ground_height - 0.08 * edge
+    rec = record_rollout(
+        model, state, as_actuation(model, closed.actuation), label_colors(robot.group),
+        (lo, edge), markers=particles, desc="recording the closed-loop walk", follow=True,
+    )  # fmt: skip
+    write_video(out / "closed_loop.gif", rec.frames)
+    latent_trajectory_plot(
+        closed.latents, out / "latent.png", "observer latent along the closed-loop walk"
+    )
+    curves_plot(
+        {
+            name.replace("_", " "): 100 * np.asarray(r.distance[:-1])
+            for name, (r, _) in results.items()
+        },
+        out / "distance.png",
+        "iteration",
+        "distance walked (cm)",
+    )

@@ -211,3 +211,33 @@ def test_two_materials_share_one_grid():
     # top and rho g (h/2 + load) / E = 0.2% for the stiff one below it.
     compression = 1.0 - F[:, 1, 1]
     assert compression[soft].mean() > 3 * compression[stiff].mean() > 0
+
+
+def test_non_finite_off_diagonal_affine_velocity_is_caught(dim):
+    """G2P flags a particle whose new C has a non-finite *off-diagonal* entry while x, v and
+    the trace of C stay finite, in 2D and in 3D alike (one finiteness rule: every entry)."""
+    import warp as wp
+
+    from softsense.sim import NonFiniteStateError
+    from softsense.sim.solver import check_errors, step_launch_specs
+
+    res = 16
+    b = ModelBuilder(dim=dim, res=res, gravity=NO_GRAVITY[dim])
+    b.add_particles(np.full((1, dim), 0.5))  # x / dx = 8: stencil base 7, fx = 1 on every axis
+    model, state = b.finalize(precision="float32")
+    out = empty_state_like(state)
+    grid = Grid.allocate(model)
+    # A grid velocity v_x = G (j - 7) along y: the particle gets v_x = G (finite in float32),
+    # dv_x/dy = G / dx = 16 G overflows to inf, and dv_x/dx = 0 keeps the trace finite.
+    big = 1e38
+    v = np.zeros((res,) * dim + (dim,), np.float32)
+    v[:, 7:10, ..., 0] = big * np.arange(3, dtype=np.float32).reshape((1, 3) + (1,) * (dim - 2))
+    grid.v.assign(v.reshape(-1, dim))
+    g2p = step_launch_specs(model, state, Control(zero_actuation(model)), out, grid)[2]
+    wp.launch(g2p.kernel, dim=g2p.dim, inputs=g2p.inputs, outputs=g2p.outputs)
+    C = out.C.numpy()[0]
+    assert np.isinf(C[0, 1]) and np.isfinite(np.trace(C))
+    assert np.all(np.isfinite(out.x.numpy())) and np.all(np.isfinite(out.v.numpy()))
+    with pytest.raises(NonFiniteStateError) as info:
+        check_errors(grid.err, 0, model.num_particles)
+    assert info.value.particle == 0 and info.value.step == 0

@@ -1,7 +1,17 @@
-"""Warp functions shared by the 2D and 3D kernels: stress model and B-spline weights.
+"""The MLS-MPM step kernels of 2D and 3D, written once (APIC transfer, quadratic B-splines).
 
-`common_funcs(dim, scalar, polar_rotation)` builds them for one dimension and precision; the
-dimension-specific polar rotation (closed form in 2D, Newton iterations in 3D) is passed in.
+`common_funcs(dim, scalar, polar_rotation)` builds the Warp functions for one dimension and
+precision (stress model, stencil weights, range and finiteness checks); the dimension-specific
+polar rotation (closed form in 2D, Newton iterations in 3D, see ``kernels_2d.py`` and
+``kernels_3d.py``) is passed in. `p2g_kernel`, `grid_update_kernel` and `g2p_kernel` build the
+kernels; where 2D and 3D differ (the stencil base index, the 3^d-node loops, the walls and the
+tangential friction) the branch is chosen at code-generation time with ``wp.static`` (the dead
+branch is not compiled), so the loops stay inline in the kernel. The equations are written out
+in ``docs/physics.md``. Warp generates the adjoints: no array is both read and written in one
+launch, and every branch depends only on inputs.
+
+Side effects (atomics into the grid and the error slots) are written in the kernels, never in a
+``wp.func``: Warp replays a function call in the adjoint kernel, which would scatter twice.
 """
 
 import functools
@@ -11,10 +21,13 @@ import warp as wp
 
 from .types import mat_type, vec_type
 
+#: Sentinel stored in the error slots when nothing went wrong.
+NO_ERROR = 2**31 - 1
+
 
 @functools.cache
 def common_funcs(dim: int, scalar, polar_rotation) -> SimpleNamespace:
-    """Stress model, B-spline weights and stencil range checks for ``dim`` and ``scalar``."""
+    """Stress model, B-spline weights, stencil range and finiteness checks for ``dim``."""
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
 
@@ -67,15 +80,363 @@ def common_funcs(dim: int, scalar, polar_rotation) -> SimpleNamespace:
 
     @wp.func
     def all_finite(xp: vec) -> bool:
+        """True when every component of ``xp`` is finite."""
         ok = True
         for a in range(dim):
             if not wp.isfinite(xp[a]):
                 ok = False
         return ok
 
+    @wp.func
+    def motion_finite(xn: vec, vn: vec, Cn: mat) -> bool:
+        """The one finiteness rule of G2P, in 2D and 3D: every entry of the new position,
+        velocity and affine velocity C is finite.
+
+        Tested on their sum (x, then v, then C row by row): one ``isfinite`` per particle
+        instead of d + d + d^2; a NaN or inf in any entry makes the sum non-finite.
+        """
+        s = xn[0]
+        for a in range(1, dim):
+            s = s + xn[a]
+        for a in range(dim):
+            s = s + vn[a]
+        for a in range(dim):
+            for b in range(dim):
+                s = s + Cn[a, b]
+        return wp.isfinite(s)
+
     return SimpleNamespace(
         kirchhoff_stress=kirchhoff_stress,
         stencil_weights=stencil_weights,
         stencil_on_grid=stencil_on_grid,
         all_finite=all_finite,
+        motion_finite=motion_finite,
+    )
+
+
+@functools.cache
+def p2g_kernel(dim: int, scalar, polar_rotation):
+    """The particle-to-grid kernel for ``dim`` (2 or 3) and ``scalar``.
+
+    Per particle: flag a stencil off the grid (error slot 0, or 1 when the position is not
+    finite) and keep F; otherwise update F <- (I + dt C) F (clamped particles keep F), compute
+    the Kirchhoff stress with the actuation of the particle's group and scatter mass and APIC
+    momentum ``m v + A (o - fx) dx`` with ``A = -dt vol (4/dx^2) tau + m C`` to the 3^d nodes.
+    """
+    vec = vec_type(dim, scalar)
+    mat = mat_type(dim, scalar)
+    common = common_funcs(dim, scalar, polar_rotation)
+    kirchhoff_stress = common.kirchhoff_stress
+    stencil_weights = common.stencil_weights
+    stencil_on_grid = common.stencil_on_grid
+    all_finite = common.all_finite
+
+    @wp.kernel(module="unique")
+    def p2g(
+        x: wp.array(dtype=vec),
+        v: wp.array(dtype=vec),
+        C: wp.array(dtype=mat),
+        F: wp.array(dtype=mat),
+        mass: wp.array(dtype=scalar),
+        vol: wp.array(dtype=scalar),
+        E: wp.array(dtype=scalar),
+        nu: wp.array(dtype=scalar),
+        material: wp.array(dtype=wp.int32),
+        group: wp.array(dtype=wp.int32),
+        fiber: wp.array(dtype=vec),
+        fixed: wp.array(dtype=wp.int32),
+        scene: wp.array(dtype=wp.int32),
+        actuation: wp.array2d(dtype=scalar),
+        act_strength: scalar,
+        res: int,
+        dx: scalar,
+        dt: scalar,
+        err_offset: int,
+        F_out: wp.array(dtype=mat),
+        grid_mv: wp.array(dtype=vec),
+        grid_m: wp.array(dtype=scalar),
+        grid_lock: wp.array(dtype=scalar),
+        err: wp.array(dtype=wp.int32),
+    ):
+        p = wp.tid()
+        inv_dx = scalar(1.0) / dx
+        xp = x[p] * inv_dx
+        if not stencil_on_grid(xp, res):
+            if all_finite(xp):
+                wp.atomic_min(err, 0, err_offset + p)
+            else:
+                wp.atomic_min(err, 1, err_offset + p)
+            F_out[p] = F[p]
+            return
+        bx = int(xp[0] - scalar(0.5))
+        by = int(xp[1] - scalar(0.5))
+        if wp.static(dim == 2):
+            fx = xp - vec(scalar(bx), scalar(by))
+        else:
+            bz = int(xp[2] - scalar(0.5))
+            fx = xp - vec(scalar(bx), scalar(by), scalar(bz))
+        W = stencil_weights(fx)
+
+        ident = wp.identity(n=dim, dtype=scalar)
+        is_fixed = fixed[p] != 0
+        Fn = F[p]
+        if not is_fixed:
+            Fn = (ident + dt * C[p]) * F[p]
+        F_out[p] = Fn
+        g = group[p]
+        act = scalar(0.0)
+        if g >= 0:
+            act = actuation[scene[p], g] * act_strength
+        tau = kirchhoff_stress(Fn, E[p], nu[p], material[p], act, fiber[p])
+        m = mass[p]
+        affine = (-dt * vol[p] * scalar(4.0) * inv_dx * inv_dx) * tau + m * C[p]
+        # Node value m v + A (o - fx) dx, written as q + i a0 + j a1 (+ k a2) so the node loop
+        # costs d adds per node instead of a matrix-vector product.
+        q = m * v[p] - affine * (fx * dx)
+        if wp.static(dim == 2):
+            a0 = vec(affine[0, 0], affine[1, 0]) * dx
+            a1 = vec(affine[0, 1], affine[1, 1]) * dx
+            row0 = scene[p] * res * res + bx * res + by
+            qi = q
+            for i in range(3):
+                val = qi
+                for j in range(3):
+                    weight = W[i, 0] * W[j, 1]
+                    idx = row0 + i * res + j
+                    wp.atomic_add(grid_mv, idx, weight * val)
+                    wp.atomic_add(grid_m, idx, weight * m)
+                    if is_fixed:
+                        wp.atomic_add(grid_lock, idx, weight)
+                    val = val + a1
+                qi = qi + a0
+        else:
+            a0 = vec(affine[0, 0], affine[1, 0], affine[2, 0]) * dx
+            a1 = vec(affine[0, 1], affine[1, 1], affine[2, 1]) * dx
+            a2 = vec(affine[0, 2], affine[1, 2], affine[2, 2]) * dx
+            node0 = scene[p] * res * res * res + (bx * res + by) * res + bz
+            qi = q
+            for i in range(3):
+                qj = qi
+                for j in range(3):
+                    val = qj
+                    for k in range(3):
+                        weight = W[i, 0] * W[j, 1] * W[k, 2]
+                        idx = node0 + (i * res + j) * res + k
+                        wp.atomic_add(grid_mv, idx, weight * val)
+                        wp.atomic_add(grid_m, idx, weight * m)
+                        if is_fixed:
+                            wp.atomic_add(grid_lock, idx, weight)
+                        val = val + a2
+                    qj = qj + a1
+                qi = qi + a0
+
+    return p2g
+
+
+@functools.cache
+def grid_update_kernel(dim: int, scalar):
+    """The grid update for ``dim`` and ``scalar``: momentum to velocity plus gravity on nodes
+    with mass (clamped and empty nodes get zero), frictionless walls ``bound`` cells thick on
+    every side but the floor, and a ground plane with Coulomb friction (``sticky``: nodes below
+    it stop)."""
+    vec = vec_type(dim, scalar)
+
+    @wp.kernel(module="unique")
+    def grid_update(
+        grid_mv: wp.array(dtype=vec),
+        grid_m: wp.array(dtype=scalar),
+        grid_lock: wp.array(dtype=scalar),
+        min_mass: scalar,
+        res: int,
+        dx: scalar,
+        dt: scalar,
+        gravity: vec,
+        bound: int,
+        ground_height: scalar,
+        friction: scalar,
+        sticky: int,
+        grid_v: wp.array(dtype=vec),
+    ):
+        idx = wp.tid()
+        m = grid_m[idx]
+        v = vec()
+        if m > min_mass and grid_lock[idx] <= scalar(0.0):
+            v = grid_mv[idx] / m + dt * gravity
+            # Node coordinates only for nodes with mass (integer division is costly on CPU
+            # and most nodes are empty). Frictionless walls: drop the velocity component
+            # pointing out of the domain. Ground plane with Coulomb friction.
+            if wp.static(dim == 2):
+                local = idx % (res * res)
+                i = local // res
+                j = local % res
+                if i < bound and v[0] < scalar(0.0):
+                    v = vec(scalar(0.0), v[1])
+                if i > res - bound and v[0] > scalar(0.0):
+                    v = vec(scalar(0.0), v[1])
+                if j > res - bound and v[1] > scalar(0.0):
+                    v = vec(v[0], scalar(0.0))
+                if scalar(j) * dx < ground_height and v[1] < scalar(0.0):
+                    vn = v[1]
+                    vt = wp.abs(v[0])
+                    if sticky != 0 or vt <= -friction * vn:
+                        v = vec()
+                    else:
+                        v = vec(v[0] * (scalar(1.0) + friction * vn / vt), scalar(0.0))
+            else:
+                local = idx % (res * res * res)
+                i = local // (res * res)
+                j = (local // res) % res
+                k = local % res
+                if i < bound and v[0] < scalar(0.0):
+                    v = vec(scalar(0.0), v[1], v[2])
+                if i > res - bound and v[0] > scalar(0.0):
+                    v = vec(scalar(0.0), v[1], v[2])
+                if j > res - bound and v[1] > scalar(0.0):
+                    v = vec(v[0], scalar(0.0), v[2])
+                if k < bound and v[2] < scalar(0.0):
+                    v = vec(v[0], v[1], scalar(0.0))
+                if k > res - bound and v[2] > scalar(0.0):
+                    v = vec(v[0], v[1], scalar(0.0))
+                if scalar(j) * dx < ground_height and v[1] < scalar(0.0):
+                    vn = v[1]
+                    # The tiny floor keeps the adjoint of sqrt finite where the node is at
+                    # rest (v_t = 0 exactly, e.g. a body standing on the ground): d sqrt / dx
+                    # at 0 is inf.
+                    vt = wp.sqrt(v[0] * v[0] + v[2] * v[2] + scalar(1e-30))
+                    if sticky != 0 or vt <= -friction * vn:
+                        v = vec()
+                    else:
+                        s = scalar(1.0) + friction * vn / vt
+                        v = vec(v[0] * s, scalar(0.0), v[2] * s)
+        grid_v[idx] = v
+
+    return grid_update
+
+
+@functools.cache
+def g2p_kernel(dim: int, scalar, polar_rotation):
+    """The grid-to-particle kernel for ``dim`` and ``scalar``: APIC velocity and affine
+    velocity C from the 3^d stencil nodes, then x <- x + dt v. A particle whose stencil is off
+    the grid keeps x (P2G reported it); a clamped one keeps x with v = 0, C = 0; a non-finite
+    x, v or C entry (`motion_finite`) sets error slot 1."""
+    vec = vec_type(dim, scalar)
+    mat = mat_type(dim, scalar)
+    common = common_funcs(dim, scalar, polar_rotation)
+    stencil_weights = common.stencil_weights
+    stencil_on_grid = common.stencil_on_grid
+    motion_finite = common.motion_finite
+
+    @wp.kernel(module="unique")
+    def g2p(
+        x: wp.array(dtype=vec),
+        grid_v: wp.array(dtype=vec),
+        fixed: wp.array(dtype=wp.int32),
+        scene: wp.array(dtype=wp.int32),
+        res: int,
+        dx: scalar,
+        dt: scalar,
+        err_offset: int,
+        x_out: wp.array(dtype=vec),
+        v_out: wp.array(dtype=vec),
+        C_out: wp.array(dtype=mat),
+        err: wp.array(dtype=wp.int32),
+    ):
+        p = wp.tid()
+        inv_dx = scalar(1.0) / dx
+        xp = x[p] * inv_dx
+        if not stencil_on_grid(xp, res):
+            x_out[p] = x[p]  # reported by p2g, which saw the same position
+            return
+        bx = int(xp[0] - scalar(0.5))
+        by = int(xp[1] - scalar(0.5))
+        # C = (4/dx^2) sum w v_i (o - fx)^T dx = (4/dx) [sum w v_i o^T - v fx^T]: accumulate
+        # the columns of sum w v_i o^T axis by axis instead of an outer product per node; the
+        # stencil offsets are floats counted up (no int->float casts in the loop).
+        if wp.static(dim == 2):
+            fx = xp - vec(scalar(bx), scalar(by))
+            W = stencil_weights(fx)
+            row0 = scene[p] * res * res + bx * res + by
+            new_v = vec()
+            col_i = vec()
+            col_j = vec()
+            oi = scalar(0.0)
+            for i in range(3):
+                acc = vec()
+                acc_j = vec()
+                oj = scalar(0.0)
+                for j in range(3):
+                    wgv = W[j, 1] * grid_v[row0 + i * res + j]
+                    acc += wgv
+                    acc_j += oj * wgv
+                    oj = oj + scalar(1.0)
+                wx = W[i, 0]
+                new_v += wx * acc
+                col_i += (oi * wx) * acc
+                col_j += wx * acc_j
+                oi = oi + scalar(1.0)
+            new_C = (scalar(4.0) * inv_dx) * (
+                wp.matrix_from_cols(col_i, col_j) - wp.outer(new_v, fx)
+            )
+        else:
+            bz = int(xp[2] - scalar(0.5))
+            fx = xp - vec(scalar(bx), scalar(by), scalar(bz))
+            W = stencil_weights(fx)
+            node0 = scene[p] * res * res * res + (bx * res + by) * res + bz
+            new_v = vec()
+            col_i = vec()
+            col_j = vec()
+            col_k = vec()
+            oi = scalar(0.0)
+            for i in range(3):
+                acc_i = vec()
+                acc_ij = vec()
+                acc_ik = vec()
+                oj = scalar(0.0)
+                for j in range(3):
+                    acc = vec()
+                    acc_k = vec()
+                    ok = scalar(0.0)
+                    for k in range(3):
+                        wgv = W[k, 2] * grid_v[node0 + (i * res + j) * res + k]
+                        acc += wgv
+                        acc_k += ok * wgv
+                        ok = ok + scalar(1.0)
+                    wy = W[j, 1]
+                    acc_i += wy * acc
+                    acc_ij += (oj * wy) * acc
+                    acc_ik += wy * acc_k
+                    oj = oj + scalar(1.0)
+                wx = W[i, 0]
+                new_v += wx * acc_i
+                col_i += (oi * wx) * acc_i
+                col_j += wx * acc_ij
+                col_k += wx * acc_ik
+                oi = oi + scalar(1.0)
+            new_C = (scalar(4.0) * inv_dx) * (
+                wp.matrix_from_cols(col_i, col_j, col_k) - wp.outer(new_v, fx)
+            )
+        if fixed[p] != 0:
+            x_out[p] = x[p]
+            v_out[p] = vec()
+            C_out[p] = mat()
+            return
+        xn = x[p] + dt * new_v
+        if not motion_finite(xn, new_v, new_C):
+            wp.atomic_min(err, 1, err_offset + p)
+        x_out[p] = xn
+        v_out[p] = new_v
+        C_out[p] = new_C
+
+    return g2p
+
+
+def step_kernels(dim: int, scalar, polar_rotation) -> SimpleNamespace:
+    """The three kernels of one step (``p2g``, ``grid_update``, ``g2p``) and the ``vec`` and
+    ``mat`` types for ``dim`` and ``scalar``, with the dimension's polar rotation."""
+    return SimpleNamespace(
+        p2g=p2g_kernel(dim, scalar, polar_rotation),
+        grid_update=grid_update_kernel(dim, scalar),
+        g2p=g2p_kernel(dim, scalar, polar_rotation),
+        vec=vec_type(dim, scalar),
+        mat=mat_type(dim, scalar),
     )

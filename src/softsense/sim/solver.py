@@ -14,8 +14,9 @@ import numpy as np
 import warp as wp
 
 from .errors import NonFiniteStateError, ParticleOutOfDomainError
-from .kernels_2d import NO_ERROR, kernels_2d
+from .kernels_2d import kernels_2d
 from .kernels_3d import kernels_3d
+from .kernels_common import NO_ERROR
 from .model import Model
 from .state import Control, State, empty_state_like
 

@@ -237,3 +237,91 @@ def test_gradients_finite_and_exact_with_ground_contact(dim):
     fd = (f(EPS) - f(-EPS)) / (2 * EPS)
     assert abs(fd) > 1e-10
     assert _rel(fd, float(grads.actuation[10, 0, 0])) < 1e-4
+
+
+def _count_state_reads(monkeypatch) -> list:
+    """Record the dtype of every ``wp.array.numpy()`` call on a vec/mat array (state data)."""
+    reads = []
+    original = wp.array.numpy
+
+    def counting(self):
+        if wp.types.type_is_vector(self.dtype) or wp.types.type_is_matrix(self.dtype):
+            reads.append(self.dtype)
+        return original(self)
+
+    monkeypatch.setattr(wp.array, "numpy", counting)
+    return reads
+
+
+def test_adjoint_crosses_checkpoint_segments_on_the_device(monkeypatch):
+    """With 6 checkpoint segments, backward reads state adjoints to the host only to add the
+    NumPy seed and for its result (x, v, C, F once each), not once per segment;
+    backward_arrays with a Warp seed not at all, and both give the same numbers."""
+    model, state0 = block_scene(2, dt=2e-4)
+    act = as_actuation(model, _actuation(STEPS))
+    seed = np.random.default_rng(0).normal(size=(model.num_particles, 2))
+    roll = CheckpointedRollout(model, checkpoint_every=7)
+    roll.forward(state0, act, observe=[STEPS])
+    reads = _count_state_reads(monkeypatch)
+    on_host = roll.backward({STEPS: {"x": seed}})
+    assert len(reads) == 1 + 4  # the seed's field, then the four fields of the result
+    roll.forward(state0, act, observe=[STEPS])  # reads the initial state (its check)
+    reads.clear()
+    vec = wp.types.vector(length=2, dtype=wp.float64)
+    seed_wp = wp.array(seed, dtype=vec, device=model.device)
+    on_device = roll.backward_arrays({STEPS: {"x": seed_wp}})
+    assert reads == []
+    assert all(isinstance(a, wp.array) for a in on_device.state0.values())
+    monkeypatch.undo()
+    for f in ("x", "v", "C", "F"):
+        np.testing.assert_array_equal(on_device.state0[f].numpy(), on_host.state0[f])
+    np.testing.assert_array_equal(on_device.actuation.numpy(), on_host.actuation)
+    # Fresh arrays: a later backward does not overwrite a result already handed out.
+    before = on_device.state0["x"].numpy().copy()
+    roll.forward(state0, act, observe=[STEPS])
+    roll.backward({STEPS: {"x": 2 * seed}})
+    np.testing.assert_array_equal(on_device.state0["x"].numpy(), before)
+
+
+def test_torch_bridge_does_not_go_through_numpy(monkeypatch):
+    """Tensors cross to Warp with wp.from_torch and back with wp.to_torch: neither the forward
+    nor the backward pass of `simulate` calls ``Tensor.numpy``."""
+    model, state0 = block_scene(2, dt=2e-4)
+    s = state0.numpy()
+    x0 = torch.tensor(s["x"], requires_grad=True)
+    v0 = torch.tensor(s["v"])
+    act = torch.full((STEPS, 1, 2), 0.3, dtype=torch.float64, requires_grad=True)
+
+    def refuse(self, *args, **kwargs):
+        raise AssertionError("the torch bridge called Tensor.numpy()")
+
+    monkeypatch.setattr(torch.Tensor, "numpy", refuse)
+    x, _, _, _ = simulate(model, x0, v0, act, checkpoint_every=8)
+    (x[-1] ** 2).sum().backward()
+    monkeypatch.undo()
+    assert x0.grad.shape == x0.shape and act.grad.shape == act.shape
+    assert torch.isfinite(act.grad).all() and act.grad.abs().max() > 0
+
+
+def test_torch_bridge_converts_dtypes_and_keeps_its_own_inputs():
+    """float32 tensors drive a float64 model (and the gradients come back as float32); the
+    actuation changed in place after the forward pass does not change the gradient."""
+    model, state0 = block_scene(2, dt=2e-4)
+    s = state0.numpy()
+    x0, v0 = torch.tensor(s["x"]), torch.tensor(s["v"])
+    a64 = torch.tensor(_actuation(STEPS), requires_grad=True)
+    x, _, _, _ = simulate(model, x0, v0, a64, checkpoint_every=8)
+    (x[-1] ** 2).sum().backward()
+    a32 = a64.detach().float().requires_grad_(True)
+    x32, _, _, _ = simulate(model, x0.float(), v0.float(), a32, checkpoint_every=8)
+    assert x32.dtype == torch.float32
+    np.testing.assert_allclose(x32.detach().numpy(), x.detach().numpy(), rtol=1e-6)
+    a_mut = a64.detach().clone().requires_grad_(True)
+    x_mut, _, _, _ = simulate(model, x0, v0, a_mut, checkpoint_every=8)
+    with torch.no_grad():
+        a_mut.add_(0.5)  # in place, between forward and backward
+    (x_mut[-1] ** 2).sum().backward()
+    torch.testing.assert_close(a_mut.grad, a64.grad, rtol=0, atol=0)
+    (x32[-1] ** 2).sum().backward()
+    assert a32.grad.dtype == torch.float32
+    np.testing.assert_allclose(a32.grad.numpy(), a64.grad.numpy(), rtol=1e-4, atol=1e-12)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -54,6 +55,16 @@ class Gradients:
     state0: dict[str, np.ndarray]
     actuation: np.ndarray
     params: dict[str, np.ndarray]
+
+
+@dataclass
+class ArrayGradients:
+    """Result of `CheckpointedRollout.backward_arrays`: the fields of `Gradients` as Warp arrays
+    on the model's device (``state0`` of shape (P,) of vec/mat, ``actuation`` (T, S, G))."""
+
+    state0: dict[str, wp.array]
+    actuation: wp.array
+    params: dict[str, wp.array]
 
 
 def _state_bytes(state: State) -> int:
@@ -213,12 +224,43 @@ class CheckpointedRollout:
             self._slots_key = key
         return self._slots
 
-    def backward(self, adjoints: Mapping[int, Mapping[str, np.ndarray]]) -> Gradients:
+    def backward(self, adjoints: Mapping[int, Mapping[str, np.ndarray | wp.array]]) -> Gradients:
         """Gradients given the adjoints ``dL/d state_t`` of the observed states.
 
         Args:
-            adjoints: ``{t: {"x": (P, d), "v": ..., "C": (P, d, d), "F": ...}}``; missing
+            adjoints: ``{t: {"x": (P, d), "v": ..., "C": (P, d, d), "F": ...}}`` as NumPy
+                arrays or Warp arrays of the state's dtype on the model's device; missing
                 fields are zero.
+
+        Returns:
+            The gradients as NumPy arrays (see `backward_arrays` to keep them on the device).
+        """
+        state0, actuation, params = self._backward(adjoints)
+        return Gradients(
+            state0={f: a.numpy().copy() for f, a in state0.items()},
+            actuation=actuation.numpy().copy(),
+            params={n: a.numpy().copy() for n, a in params.items()},
+        )
+
+    def backward_arrays(
+        self, adjoints: Mapping[int, Mapping[str, np.ndarray | wp.array]]
+    ) -> ArrayGradients:
+        """`backward` with the gradients left on the model's device, as fresh Warp arrays (no
+        host round trip; the torch bridge wraps them with ``wp.to_torch``)."""
+        state0, actuation, params = self._backward(adjoints)
+        return ArrayGradients(
+            state0={f: wp.clone(a) for f, a in state0.items()},
+            actuation=wp.clone(actuation),
+            params={n: wp.clone(a) for n, a in params.items()},
+        )
+
+    def _backward(
+        self, adjoints: Mapping[int, Mapping[str, np.ndarray | wp.array]]
+    ) -> tuple[dict[str, wp.array], wp.array, dict[str, wp.array]]:
+        """Run the adjoint; return views of the gradient arrays (state 0, actuation, params).
+
+        The adjoint of a segment's first state is the seed of the previous segment's last
+        state: it is copied slot to slot on the device (``wp.copy``), never through the host.
         """
         if self._actuation is None:
             raise RuntimeError("call forward() before backward()")
@@ -230,14 +272,22 @@ class CheckpointedRollout:
         for arr in params.values():
             arr.grad.zero_()
         slots = self._segment_slots(self._checkpoints[0])
-        carry: dict[str, np.ndarray] | None = None
+        states = slots.states
         starts = list(range(0, steps, k))
+        first = True
         for s0 in reversed(starts):
             s1 = min(s0 + k, steps)
             length = s1 - s0
-            states = slots.states
-            for st in states[: length + 1]:
-                st.zero_grad()
+            if first:
+                for st in states[: length + 1]:
+                    st.zero_grad()
+            else:
+                # Seed the last state of this segment with the adjoint of the first state of
+                # the segment after it (slot 0), then clear the other slots' adjoints.
+                for dst, src in zip(states[length].arrays(), states[0].arrays()):
+                    wp.copy(dst.grad, src.grad)
+                for st in states[:length]:
+                    st.zero_grad()
             if s0 == self._taped_segment:  # left in the slots by forward()
                 for g in slots.grids[:length]:
                     g.zero_grad()
@@ -248,24 +298,17 @@ class CheckpointedRollout:
                     slots.forward(j, act[s0 + j])
                 for g in slots.grids[:length]:
                     check_errors(g.err, self._step_offset + s0, model.num_particles)
-            if carry is not None:
-                _add_adjoint(states[length], carry)
             for t in range(s0 + 1, s1 + 1):
                 if t in adjoints:
                     _add_adjoint(states[t - s0], adjoints[t])
             for j in reversed(range(length)):
                 slots.adjoint(j, act[s0 + j])
-            carry = {f: a.grad.numpy().copy() for f, a in zip(FIELDS, states[0].arrays())}
+            first = False
         self._taped_segment = -1  # the slots now hold the first segment
-        assert carry is not None
         if 0 in adjoints:
-            for f, g in adjoints[0].items():
-                carry[f] = carry[f] + np.asarray(g, dtype=carry[f].dtype).reshape(carry[f].shape)
-        return Gradients(
-            state0=carry,
-            actuation=act.grad.numpy().copy(),
-            params={n: a.grad.numpy().copy() for n, a in params.items()},
-        )
+            _add_adjoint(states[0], adjoints[0])
+        state0 = {f: a.grad for f, a in zip(FIELDS, states[0].arrays())}
+        return state0, act.grad, {n: a.grad for n, a in params.items()}
 
 
 class _SegmentSlots:
@@ -334,9 +377,25 @@ class _SegmentSlots:
         p2g.launch()
 
 
-def _add_adjoint(state: State, adj: Mapping[str, np.ndarray]) -> None:
-    """``state.<field>.grad += adj[field]`` for the given fields."""
+@wp.kernel
+def _accumulate(dst: wp.array(dtype=Any), src: wp.array(dtype=Any)):
+    i = wp.tid()
+    dst[i] = dst[i] + src[i]
+
+
+def _add_adjoint(state: State, adj: Mapping[str, np.ndarray | wp.array]) -> None:
+    """``state.<field>.grad += adj[field]`` for the given fields (NumPy or Warp arrays)."""
     for name, arr in zip(FIELDS, state.arrays()):
-        if name in adj and adj[name] is not None:
+        a = adj.get(name)
+        if a is None:
+            continue
+        if isinstance(a, wp.array):
+            if a.dtype != arr.dtype or a.shape != arr.shape or a.device != arr.device:
+                raise ValueError(
+                    f"adjoint of {name} must be a {arr.shape} array of {arr.dtype.__name__} on "
+                    f"{arr.device}, got {a.shape} of {a.dtype.__name__} on {a.device}"
+                )
+            wp.launch(_accumulate, dim=arr.shape[0], inputs=[arr.grad, a], device=arr.device)
+        else:
             g = arr.grad.numpy()
-            arr.grad.assign(g + np.asarray(adj[name], dtype=g.dtype).reshape(g.shape))
+            arr.grad.assign(g + np.asarray(a, dtype=g.dtype).reshape(g.shape))

@@ -7,6 +7,10 @@ actuation sequences (or the torch controller that produced them) can be trained 
 optimizers. For a controller that reads the state every n steps, call `simulate` once per
 control interval with ``observe=[n]``: torch then keeps only the interval boundaries and each
 interval recomputes its own steps in the backward pass.
+
+Tensors cross to Warp and back without copies (``wp.from_torch`` / ``wp.to_torch``) when they
+have the model's precision and device; otherwise torch converts them once. Nothing goes through
+NumPy, so a CUDA rollout keeps its data on the GPU.
 """
 
 from __future__ import annotations
@@ -14,13 +18,35 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 import warp as wp
 
 from .adjoint import FIELDS, CheckpointedRollout
 from .model import Model
-from .state import make_state
+from .state import State
+from .types import mat_type, vec_type
+
+
+def _to_warp(t: torch.Tensor, model: Model, dtype, requires_grad: bool = False) -> wp.array:
+    """``t`` as a Warp array of ``dtype`` (scalar, vec or mat) on the model's device.
+
+    Zero-copy (``wp.from_torch``) when ``t`` already has the model's precision and device and is
+    contiguous; otherwise one conversion on the torch side first. With ``requires_grad`` (the
+    actuation and E, which the backward pass reads again) the array gets a zero gradient and
+    its own device copy of the values, so changing ``t`` in place between forward and backward
+    does not change the gradient.
+    """
+    torch_dtype = torch.float64 if model.precision == "float64" else torch.float32
+    view = t.detach().to(device=wp.device_to_torch(model.device), dtype=torch_dtype).contiguous()
+    if requires_grad and view.data_ptr() == t.data_ptr():
+        view = view.clone()
+    return wp.from_torch(view, dtype=dtype, requires_grad=requires_grad)
+
+
+def _to_torch(a: wp.array, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """A Warp array as a tensor on ``device`` of ``dtype`` (``wp.to_torch``, then a cast or
+    transfer only where they differ)."""
+    return wp.to_torch(a, requires_grad=False).to(device, dtype)
 
 
 class _Rollout(torch.autograd.Function):
@@ -28,55 +54,41 @@ class _Rollout(torch.autograd.Function):
     def forward(ctx, model, observe, engine, x0, v0, C0, F0, actuation, E):
         if E is not None:
             model = dataclasses.replace(
-                model,
-                E=wp.array(
-                    E.detach().cpu().numpy(),
-                    dtype=model.scalar,
-                    device=model.device,
-                    requires_grad=True,
-                ),
+                model, E=_to_warp(E, model, model.scalar, requires_grad=True)
             )
-        npdt = model.numpy_scalar()
-        state0 = make_state(
-            model.dim,
-            model.scalar,
-            *(t.detach().cpu().numpy().astype(npdt) for t in (x0, v0, C0, F0)),
-            device=model.device,
+        vec, mat = vec_type(model.dim, model.scalar), mat_type(model.dim, model.scalar)
+        state0 = State(
+            *(_to_warp(t, model, ty) for t, ty in zip((x0, v0, C0, F0), (vec, vec, mat, mat)))
         )
-        act = wp.array(
-            actuation.detach().cpu().numpy().astype(npdt),
-            dtype=model.scalar,
-            device=model.device,
-            requires_grad=True,
-        )
+        act = _to_warp(actuation, model, model.scalar, requires_grad=True)
         roll = engine if E is None else CheckpointedRollout(model, engine.checkpoint_every)
         obs = roll.forward(state0, act, observe=observe)
         ctx.roll = roll
         ctx.observe = observe
         ctx.has_E = E is not None
         ctx.device, ctx.dtype = x0.device, x0.dtype
+        ctx.types = (vec, vec, mat, mat)
         return tuple(
-            torch.from_numpy(np.stack([obs[t].numpy()[f] for t in observe])).to(x0.device, x0.dtype)
+            torch.stack([wp.to_torch(getattr(obs[t], f), requires_grad=False) for t in observe]).to(
+                x0.device, x0.dtype
+            )
             for f in FIELDS
         )
 
     @staticmethod
     def backward(ctx, *grad_outputs):
+        model = ctx.roll.model
         adjoints = {}
         for i, t in enumerate(ctx.observe):
             adjoints[t] = {
-                f: g[i].detach().cpu().numpy()
-                for f, g in zip(FIELDS, grad_outputs)
+                f: _to_warp(g[i], model, ty)
+                for f, g, ty in zip(FIELDS, grad_outputs, ctx.types)
                 if g is not None
             }
-        grads = ctx.roll.backward(adjoints)
-
-        def to_t(a):
-            return torch.from_numpy(np.asarray(a)).to(ctx.device, ctx.dtype)
-
-        g_state = [to_t(grads.state0[f]) for f in FIELDS]
-        g_act = to_t(grads.actuation)
-        g_E = to_t(grads.params["E"]) if ctx.has_E else None
+        grads = ctx.roll.backward_arrays(adjoints)
+        g_state = [_to_torch(grads.state0[f], ctx.device, ctx.dtype) for f in FIELDS]
+        g_act = _to_torch(grads.actuation, ctx.device, ctx.dtype)
+        g_E = _to_torch(grads.params["E"], ctx.device, ctx.dtype) if ctx.has_E else None
         return (None, None, None, *g_state, g_act, g_E)
 
 

@@ -36,13 +36,6 @@ UTILITIES = {"parallel"}
 #: The package root: ``softsense`` itself and ``from .. import __version__``.
 ROOT_NAMES = {"", "__version__"}
 
-#: Imports that break the rule on purpose, each with the reason and when it goes.
-TEMPORARY = {
-    # An alias of experiments.control_run: tests/test_user_mistakes.py still patches
-    # softsense.control.run.run_control. Goes with control/run.py.
-    ("softsense.control.run", "experiments"),
-}
-
 
 def _module_name(path: Path) -> tuple[str, bool]:
     """(dotted module name, whether it is a package's ``__init__``)."""
@@ -117,7 +110,7 @@ def test_the_parser_sees_relative_absolute_and_function_level_imports():
 
 
 def test_a_package_imports_only_packages_below_it():
-    assert violations() <= TEMPORARY, "imports that run up the layers (docs/architecture.md)"
+    assert violations() == set(), "imports that run up the layers (docs/architecture.md)"
 
 
 def test_viz_and_control_import_nothing_above_them():
@@ -128,7 +121,7 @@ def test_viz_and_control_import_nothing_above_them():
         ups = {_top(t) for t in imported_modules(path)}
         if _top(module) == "viz":
             assert "experiments" not in ups and "cli" not in ups, module
-        if _top(module) == "control" and module != "softsense.control.run":
+        if _top(module) == "control":
             assert not ups & {"data", "viz", "experiments", "bench", "cli"}, module
 
 

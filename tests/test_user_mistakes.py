@@ -41,8 +41,8 @@ def _refuse(*args, **kwargs):
 def no_work(monkeypatch):
     """Replace every entry point that simulates, generates data, trains or builds the demo
     scene (``demo --res 100000`` asked for more memory than the machine has)."""
-    import softsense.control.run
     import softsense.data
+    import softsense.experiments.control_run
     import softsense.experiments.export
     import softsense.experiments.runner
     import softsense.robots
@@ -56,7 +56,7 @@ def no_work(monkeypatch):
     monkeypatch.setattr(softsense.viz.pick, "serve_picker", _refuse)
     monkeypatch.setattr(softsense.experiments.export, "export", _refuse)
     monkeypatch.setattr(softsense.experiments.runner, "pool_results", _refuse)
-    monkeypatch.setattr(softsense.control.run, "run_control", _refuse)
+    monkeypatch.setattr(softsense.experiments.control_run, "run_control", _refuse)
 
 
 SPEC = """\

@@ -29,7 +29,7 @@ import argparse
 import os
 import sys
 
-from . import bench, control, data, experiment, export, pick, sim
+from . import bench, control, data, demo, experiment, export, pick, sim
 from .args import VERBOSE_ENV, Parser, one_line, stdout_broken
 
 
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
         "SOFTSENSE_VERBOSE=1",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for family in (sim, pick, data, experiment, control, export, bench):
+    for family in (demo, sim, pick, data, experiment, control, export, bench):
         family.add_parsers(sub)
     return parser
 

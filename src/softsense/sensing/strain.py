@@ -220,15 +220,7 @@ def launch_sensor_readings(
     Returns:
         The recorded launch when ``record_cmd`` is true, else ``None``.
     """
-    spec = sensor_launch_spec(F, C, out, indices)
-    launch = wp.launch(
-        spec.kernel,
-        dim=spec.dim,
-        inputs=spec.inputs,
-        outputs=spec.outputs,
-        device=F.device,
-        record_cmd=record_cmd,
-    )
+    launch = sensor_launch_spec(F, C, out, indices).launch(F.device, record_cmd)
     return launch if record_cmd else None
 
 

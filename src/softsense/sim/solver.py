@@ -83,6 +83,18 @@ class LaunchSpec:
     inputs: list
     outputs: list
 
+    def launch(self, device, record_cmd: bool = False):
+        """Launch the kernel on ``device``; with ``record_cmd=True`` nothing runs and the
+        recorded `wp.Launch` is returned (for replay)."""
+        return wp.launch(
+            self.kernel,
+            dim=self.dim,
+            inputs=self.inputs,
+            outputs=self.outputs,
+            device=device,
+            record_cmd=record_cmd,
+        )
+
 
 def step_launch_specs(
     model: Model,
@@ -179,17 +191,8 @@ def launch_step(
     With ``record_cmd=True`` nothing runs: the three recorded `wp.Launch` objects are
     returned, for replay (see `StepReplay`).
     """
-    launches = [
-        wp.launch(
-            sp.kernel,
-            dim=sp.dim,
-            inputs=sp.inputs,
-            outputs=sp.outputs,
-            device=model.device,
-            record_cmd=record_cmd,
-        )
-        for sp in step_launch_specs(model, state_in, control, state_out, grid, err_offset)
-    ]
+    specs = step_launch_specs(model, state_in, control, state_out, grid, err_offset)
+    launches = [sp.launch(model.device, record_cmd) for sp in specs]
     state_out.step = state_in.step + 1
     return launches if record_cmd else None
 

@@ -68,7 +68,8 @@ def cmd_data_generate(args) -> int:
     check_out_dir(args.out)
     from ..data import generate
 
-    if args.kind.startswith("grasp") and args.robot not in (None, "gripper2d"):
+    # Only motion datasets take --robot; the grasp kinds build gripper2d (data/grasp.py).
+    if args.kind != "motion" and args.robot not in (None, "gripper2d"):
         raise ValueError(f"grasp datasets use the gripper2d robot, got --robot {args.robot}")
     store = generate(
         args.kind,

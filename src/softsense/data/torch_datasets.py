@@ -20,6 +20,9 @@ from torch.utils.data import Dataset
 from .store import DatasetError, open_dataset
 
 SPLITS = ("train", "val", "test")
+#: Dataset kinds whose items are grasps (`softsense.data.grasp`): a sequence of T frames and a
+#: label each, read by `SequenceDataset`; ``grasp-shape`` labels are classes (int64).
+GRASP_KINDS = ("grasp-shape", "grasp-stiffness")
 
 
 def split_by_trajectory(
@@ -147,7 +150,7 @@ class SequenceDataset(Dataset):
         self, path: str, split: str = "train", splits: dict | None = None, seed: int = 0
     ) -> None:
         store = open_dataset(path)
-        if not store.kind.startswith("grasp"):
+        if store.kind not in GRASP_KINDS:
             raise DatasetError(f"{path} is a {store.kind} dataset; SequenceDataset needs grasp")
         self.splits, items = _split_items(store, split, splits, seed)
         readings = store.load("readings")

@@ -1,4 +1,4 @@
-"""Typed configuration of one proprioception run and of an experiment grid.
+"""Typed configuration of one training run (any task) and of an experiment grid.
 
 A `RunConfig` is saved as ``config.json`` next to the run's results; the run is reproducible
 from it (dataset + seed). CLI flags of ``softsense experiment`` map onto `GridConfig`.
@@ -14,52 +14,19 @@ from pathlib import Path
 # The placement methods an experiment can compare (``learned`` is Algorithm 1): one registry,
 # `softsense.placement.methods`; re-exported here for the callers of `METHODS`.
 from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
+from .tasks import DEFAULT_TASK, TASKS
 
 __all__ = [
     "METHODS",
     "READING_SCALES",
-    "TASK_DEFAULTS",
     "GridConfig",
     "RunConfig",
     "check_output_folder",
-    "task_settings",
     "validate_grid",
 ]
 
 #: How the network's input readings are standardised (`RunConfig.reading_scale`).
 READING_SCALES = ("channel", "sensor")
-
-#: Per-task defaults of the `RunConfig` fields left as None. Proprioception: chosen by the
-#: elephant2d ablation (docs/results.md); tactile: the paper's Adam 5e-4, minibatch 8,
-#: w_s = 0.01 (Section V-A), with fewer epochs than proprioception because one tactile
-#: sample is a whole 50-frame grasp, and each sensor standardised on its own (learned
-#: error at tau = 5: shape 0.061 -> 0.036, stiffness 0.048 -> 0.023; docs/results.md).
-TASK_DEFAULTS = {
-    "proprioception": {
-        "epochs": 150,
-        "max_sparsify_epochs": 200,
-        "w_s": 1.0,
-        "batch_size": 16,
-        "lr": 1e-3,
-        "reading_scale": "channel",
-    },
-    "grasp-shape": {
-        "epochs": 60,
-        "max_sparsify_epochs": 100,
-        "w_s": 0.01,
-        "batch_size": 8,
-        "lr": 5e-4,
-        "reading_scale": "sensor",
-    },
-    "grasp-stiffness": {
-        "epochs": 60,
-        "max_sparsify_epochs": 100,
-        "w_s": 0.01,
-        "batch_size": 8,
-        "lr": 5e-4,
-        "reading_scale": "sensor",
-    },
-}
 
 
 @dataclass
@@ -75,10 +42,11 @@ class RunConfig:
             every seed and method is scored on the same test trajectories (a paired design).
         data: path of the dataset store (``softsense data generate``): motion for
             proprioception, grasp-shape / grasp-stiffness for the tactile tasks.
-        task: ``proprioception``, ``grasp-shape`` or ``grasp-stiffness`` (`tasks`).
+        task: a registered task (`tasks.TASKS`: ``proprioception``, ``grasp-shape``,
+            ``grasp-stiffness``); it also says which settings apply (`LearningTask.check`).
         manual: placement JSON file for ``method = "manual"``.
         epochs, max_sparsify_epochs, w_s, batch_size, lr, reading_scale: None = the task's
-            default (`TASK_DEFAULTS`).
+            default (`LearningTask.defaults`).
         epochs: the learned method's fine-tuning epochs after its placement is fixed
             (Algorithm 1's phase 2). Every fixed placement (all other methods) trains
             `fixed_epochs` = warmup + max_sparsify + epochs, the most a learned run can train
@@ -132,7 +100,7 @@ class RunConfig:
     budget: int
     seed: int
     data: str
-    task: str = "proprioception"
+    task: str = DEFAULT_TASK
     manual: str | None = None
     epochs: int | None = None
     warmup_epochs: int = 10
@@ -154,9 +122,10 @@ class RunConfig:
     reading_scale: str | None = None
 
     def __post_init__(self) -> None:
-        if self.task not in TASK_DEFAULTS:
-            raise ValueError(f"unknown task {self.task!r}; choose from {', '.join(TASK_DEFAULTS)}")
-        for key, value in TASK_DEFAULTS[self.task].items():  # None = the task's default
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r}; choose from {', '.join(TASKS)}")
+        task = TASKS[self.task]
+        for key, value in task.defaults.items():  # None = the task's default
             if getattr(self, key) is None:
                 setattr(self, key, value)
         if self.method not in METHODS:
@@ -177,19 +146,10 @@ class RunConfig:
                 "a fixed placement trains warmup_epochs + max_sparsify_epochs + epochs epochs; "
                 f"they add up to {self.fixed_epochs}, need >= 1"
             )
-        if self.frame_stride > 1 and self.task == "proprioception":
-            raise ValueError(
-                "frame_stride subsamples the frames of a grasp; it applies to the tactile "
-                "tasks (grasp-shape, grasp-stiffness), not to proprioception"
-            )
+        task.check(self)  # settings that do not apply to the task (frame_stride, ...)
         if self.reading_scale not in READING_SCALES:
             raise ValueError(
                 f"reading_scale must be one of {READING_SCALES}, got {self.reading_scale!r}"
-            )
-        if self.reading_scale == "sensor" and self.task == "proprioception":
-            raise ValueError(
-                "reading_scale='sensor' is implemented for the tactile tasks (grasp-shape, "
-                "grasp-stiffness) only; proprioception scales readings per channel"
             )
 
     @property
@@ -204,9 +164,10 @@ class RunConfig:
 
     @property
     def problem(self) -> str:
-        """The name a run is filed and reported under: the robot for proprioception, the
-        task (``grasp-shape``, ``grasp-stiffness``; robot gripper2d) for tactile runs."""
-        return self.robot if self.task == "proprioception" else self.task
+        """The name a run is filed and reported under (`LearningTask.problem`): the robot for
+        proprioception, the task (``grasp-shape``, ``grasp-stiffness``; robot gripper2d) for
+        tactile runs."""
+        return TASKS[self.task].problem(self.robot)
 
 
 @dataclass
@@ -227,7 +188,7 @@ class GridConfig:
     data_dir: str | None = None
     manual_dir: str | None = None
     run: dict = field(default_factory=dict)
-    tasks: list[str] = field(default_factory=lambda: ["proprioception"])
+    tasks: list[str] = field(default_factory=lambda: [DEFAULT_TASK])
 
 
 # ----------------------------------------------------------------------------- validation
@@ -289,18 +250,6 @@ def _check_choices(cfg: RunConfig) -> None:
         raise ValueError(f"rounding must be one of {', '.join(ROUNDINGS)}, got {cfg.rounding!r}")
 
 
-def task_settings(task: str, run: dict) -> dict:
-    """The `GridConfig.run` settings that apply to a run of ``task``: proprioception drops
-    ``frame_stride`` (it subsamples grasps) and the tactile default ``reading_scale =
-    "sensor"``."""
-    settings = dict(run)
-    if task == "proprioception":
-        settings.pop("frame_stride", None)
-        if settings.get("reading_scale") == "sensor":
-            settings.pop("reading_scale")
-    return settings
-
-
 def _names(what: str, values: object, allowed) -> list:
     """``values`` as a list, or ValueError unless it is a non-empty list of ``allowed``."""
     if isinstance(values, str) or not isinstance(values, (list, tuple)) or not values:
@@ -354,11 +303,9 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
     noise, frame_stride, ...; see `RunConfig`); ``manual`` has its placement files; ``out``
     and ``data_dir`` are folders that can be written (see `check_output_folder`).
     """
-    from ..data import grasp, motion
-
-    tasks = _names("tasks", grid.tasks, tuple(TASK_DEFAULTS))
+    tasks = _names("tasks", grid.tasks, tuple(TASKS))
     methods = _names("methods", grid.methods, METHODS)
-    if "proprioception" in tasks:
+    if any(TASKS[t].robot is None for t in tasks):  # tasks that run on every grid robot
         from ..robots import ROBOTS
 
         _names("robots", grid.robots, tuple(ROBOTS))
@@ -373,7 +320,7 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
     if workers is not None and (not _is_int(workers) or workers < 1):
         raise ValueError(f"workers must be an integer >= 1 (processes), got {workers!r}")
     for task in tasks:
-        profiles = motion.PROFILES if task == "proprioception" else grasp.PROFILES
+        profiles = TASKS[task].profiles()
         if grid.profile not in profiles:
             raise ValueError(
                 f"unknown profile {grid.profile!r} for {task}; choose from {', '.join(profiles)}"
@@ -392,7 +339,7 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
     if unknown:
         raise ValueError(f"unknown run settings {unknown}; choose from {', '.join(shared)}")
     for task in tasks:
-        robot = grid.robots[0] if task == "proprioception" else "gripper2d"
+        robot = TASKS[task].robot or grid.robots[0]
         for method in methods:
             RunConfig(  # validates in __post_init__
                 robot=robot,
@@ -402,7 +349,7 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
                 data="",
                 task=task,
                 manual="manual.json" if method == MANUAL else None,
-                **task_settings(task, grid.run),
+                **TASKS[task].settings(grid.run),
             )
     if MANUAL in methods:
         _check_manual(grid, tasks)
@@ -422,8 +369,9 @@ def _check_manual(grid: GridConfig, tasks: list[str]) -> None:
     folder = Path(grid.manual_dir)
     if not folder.is_dir():
         raise ValueError(f"manual_dir (--manual-dir) {folder} is not a folder")
-    problems = [r for r in grid.robots] if "proprioception" in tasks else []
-    problems += [t for t in tasks if t != "proprioception"]
+    fixed = [TASKS[t] for t in tasks if TASKS[t].robot is not None]
+    problems = list(grid.robots) if len(fixed) < len(tasks) else []  # robot-named problems
+    problems += [task.problem(task.robot) for task in fixed]
     missing = [
         f"{p}-tau{b}.json"
         for p in problems

@@ -35,6 +35,7 @@ from ..models.observer import OUTPUTS, DeployedObserver
 from ..placement import Placement
 from .config import check_output_folder
 from .layout import is_done, load_problem, read_json, write_json
+from .tasks import DEFAULT_TASK, TASKS
 
 __all__ = [
     "EXPORTERS",
@@ -127,10 +128,11 @@ def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) ->
     """
     run = check_run(run_dir)
     spec = _read(run / "model.json", _json_object)
-    task = spec.get("task", "proprioception")  # runs written before tasks existed lack it
-    if task != "proprioception":
+    task = spec.get("task", DEFAULT_TASK)  # runs written before tasks existed lack it
+    if not isinstance(task, str) or task not in TASKS or not TASKS[task].exportable:
+        exportable = ", ".join(name for name, t in TASKS.items() if t.exportable)
         raise RunFolderError(
-            f"{run} is a {task!r} run; only proprioception runs can be exported so far"
+            f"{run} is a {task!r} run; only {exportable} runs can be exported so far"
         )
     # model.json holds the constructor arguments plus metadata (``task``); an argument that
     # shaped the network and is not a parameter here would fail `load_state_dict` below.

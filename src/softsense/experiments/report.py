@@ -17,169 +17,41 @@ viewer would show it.
 from __future__ import annotations
 
 import html
-import math
-import re
 import warnings
-from collections import defaultdict
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 from markdown_it import MarkdownIt
 from markdown_it.renderer import RendererHTML
 
+from .figures import MISSING as _MISSING
+from .figures import Figures, pick_run, safe_name
 from .layout import METRIC_KEYS, is_done, run_folders
 from .stats import (
     FULL,
     HEADLINE_METRIC,
     REFERENCE,
-    AggregateRow,
-    Comparison,
-    GapClosed,
     RunRecord,
-    aggregate,
     compare,
     gap_closed,
     load_runs,
     method_sort_key,
 )
+from .tables import format_gap_table, format_significance, format_table, md_table, num
+from .tasks import task_of_problem
+
+__all__ = [
+    "PAPER_METRIC",
+    "format_gap_table",
+    "format_significance",
+    "format_table",
+    "markdown_to_html",
+    "no_runs_message",
+    "write_report",
+]
 
 #: The paper's metric (Table I): minimum test error over the epochs.
 PAPER_METRIC = "min_test_error"
-_MISSING = "–"
-
-
-# ----------------------------------------------------------------------------- formatting
-
-
-def _num(x: float, digits: int = 3) -> str:
-    """A number with ``digits`` significant digits (``nan`` as a dash)."""
-    if x is None or not np.isfinite(x):
-        return _MISSING
-    return f"{x:.{digits}g}"
-
-
-def _p(p: float) -> str:
-    if p is None or not np.isfinite(p):
-        return _MISSING
-    if p == 0:  # scipy's answer when every paired difference is the same non-zero number
-        return "0"
-    return f"{p:.2e}" if p < 1e-3 else f"{p:.3f}"
-
-
-def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-def _robot_rows(rows: Iterable[AggregateRow]) -> tuple[list[tuple[str, int]], list[str]]:
-    """The (robot, tau) row keys (full's own tau excluded) and the non-full methods, sorted."""
-    keys, methods = set(), set()
-    for r in rows:
-        if r.method != FULL:
-            keys.add((r.robot, r.tau))
-            methods.add(r.method)
-    return sorted(keys), sorted(methods, key=method_sort_key)
-
-
-def _full_rows(rows: Iterable[AggregateRow]) -> dict[str, AggregateRow]:
-    """The robot's full-sensorisation statistics; several full budgets are pooled."""
-    by_robot: dict[str, list[AggregateRow]] = defaultdict(list)
-    for r in rows:
-        if r.method == FULL:
-            by_robot[r.robot].append(r)
-    out = {}
-    for robot, rs in by_robot.items():
-        if len(rs) == 1:
-            out[robot] = rs[0]
-            continue
-        values = tuple(v for r in rs for v in r.values)
-        seeds = tuple(s for r in rs for s in r.seeds)
-        a = np.asarray(values)
-        std = float(a.std(ddof=1)) if len(a) > 1 else 0.0
-        out[robot] = AggregateRow(robot, -1, FULL, len(a), float(a.mean()), std, seeds, values)
-    return out
-
-
-def format_table(
-    records: Iterable[RunRecord],
-    metric: str = HEADLINE_METRIC,
-    digits: int = 3,
-    methods: Sequence[str] | None = None,
-) -> str:
-    """Table I of the paper as Markdown: rows robot x tau, columns methods, ``mean ± std``.
-
-    The last column is the robot's full-sensorisation run (every candidate a sensor; the same
-    value on each of the robot's rows, as the paper's ditto marks). The lowest mean of each row
-    among the placement methods (full excluded: it is the floor, not a competitor) is bold.
-    Numbers have ``digits`` significant digits; a missing cell is a dash.
-
-    Args:
-        records: finished runs (`load_runs`).
-        metric: a scalar key of ``metrics.json``.
-        methods: columns to show (default: every method found, in `METHOD_ORDER`).
-    """
-    rows = aggregate(records, metric)
-    if not rows:
-        return f"_No finished runs report `{metric}`._"
-    keys, found = _robot_rows(rows)
-    methods = [m for m in (methods or found) if m != FULL]
-    full = _full_rows(rows)
-    cell = {(r.robot, r.tau, r.method): r for r in rows}
-
-    def fmt(r: AggregateRow | None) -> str:
-        return _MISSING if r is None else f"{_num(r.mean, digits)} ± {_num(r.std, digits)}"
-
-    header = ["robot", "tau", *methods] + ([f"{FULL} (all candidates)"] if full else [])
-    out_rows = []
-    for robot, tau in keys:
-        got = [cell.get((robot, tau, m)) for m in methods]
-        means = [g.mean for g in got if g is not None and np.isfinite(g.mean)]
-        best = min(means) if means else math.nan
-        cells = [f"**{fmt(g)}**" if g is not None and g.mean == best else fmt(g) for g in got]
-        if full:
-            cells.append(fmt(full.get(robot)))
-        out_rows.append([robot, str(tau), *cells])
-    return _md_table(header, out_rows)
-
-
-def format_significance(comparisons: Sequence[Comparison], digits: int = 3) -> str:
-    """Markdown table of `compare` rows: improvement %, p-value and number of pairs."""
-    if not comparisons:
-        return "_No method shares seeds with the reference._"
-    pooled = all(c.tau is None for c in comparisons)
-    header = ["robot"] + ([] if pooled else ["tau"])
-    header += ["baseline", "n", "reference mean", "baseline mean", "improvement", "p", "better"]
-    rows = []
-    for c in comparisons:
-        imp = _MISSING if not np.isfinite(c.improvement) else f"{100 * c.improvement:+.1f} %"
-        row = [c.robot] + ([] if pooled else [str(c.tau)])
-        row += [
-            c.baseline,
-            str(c.n),
-            _num(c.reference_mean, digits),
-            _num(c.baseline_mean, digits),
-            imp,
-            _p(c.p),
-            "yes" if c.better else "no",
-        ]
-        rows.append(row)
-    return _md_table(header, rows)
-
-
-def format_gap_table(gaps: Sequence[GapClosed]) -> str:
-    """Markdown table of `gap_closed` values: rows robot x tau, columns methods."""
-    if not gaps:
-        return "_No gap can be computed._"
-    keys = sorted({(g.robot, g.tau) for g in gaps})
-    methods = sorted({g.method for g in gaps}, key=method_sort_key)
-    value = {(g.robot, g.tau, g.method): g.value for g in gaps}
-    rows = [
-        [robot, str(tau), *(_num(value.get((robot, tau, m), math.nan), 3) for m in methods)]
-        for robot, tau in keys
-    ]
-    return _md_table(["robot", "tau", *methods], rows)
 
 
 # ----------------------------------------------------------------------------- Markdown -> HTML
@@ -230,33 +102,6 @@ def markdown_to_html(md: str, title: str = "softsense report") -> str:
 # ----------------------------------------------------------------------------- report
 
 
-def _safe(name: object) -> str:
-    return re.sub(r"[^\w.-]+", "_", str(name))
-
-
-def _pick(records: Iterable[RunRecord], want: Callable[[RunRecord], bool]) -> RunRecord | None:
-    """The run with the lowest (seed, tau) that satisfies ``want`` -- seed 0 when there is one."""
-    got = [r for r in records if want(r)]
-    return min(got, key=lambda r: (r.seed, r.tau)) if got else None
-
-
-class _Figures:
-    """Draws figures into the report folder; a failure becomes a note instead of an error."""
-
-    def __init__(self, folder: Path, link_base: str) -> None:
-        self.folder = folder
-        self.link_base = link_base
-
-    def draw(self, name: str, fn: Callable[[Path], Path], alt: str) -> str:
-        """Markdown image of ``fn(folder / name)``, or a one-line note when drawing fails."""
-        try:
-            fn(self.folder / name)
-        except Exception as e:  # a bad run must not take the report down
-            warnings.warn(f"report figure {name} failed: {e}", RuntimeWarning, stacklevel=2)
-            return f"_Could not draw {alt}: {type(e).__name__}: {e}_"
-        return f"![{alt}]({self.link_base}/{name})"
-
-
 def _unfinished(out: Path) -> int:
     return sum(1 for p in run_folders(out) if not is_done(p))
 
@@ -303,12 +148,24 @@ def _skipped_section(skipped: list[tuple[Path, str]], out: Path) -> list[str]:
     return md + [""]
 
 
-def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list[str]:
-    """Figures of one robot: convergence per tau, theta, placements, contributions, traversal."""
+def _recorded_task(records: list[RunRecord]) -> str | None:
+    """The ``task`` the first of ``records`` that names one recorded in ``config.json``."""
+    for r in records:
+        task = r.config.get("task") if isinstance(r.config, dict) else None
+        if isinstance(task, str):
+            return task
+    return None
+
+
+def _robot_section(robot: str, records: list[RunRecord], figs: Figures) -> list[str]:
+    """Figures of one robot (a problem: a robot, or a task filed under its name): convergence
+    per tau, theta, placements, contributions, then its task's section (`tasks`: the latent
+    traversal, confusion matrices, predicted stiffness)."""
     from softsense.viz import plots  # viz is imported lazily: tables need no matplotlib
 
     md = [f"## {robot}", ""]
     mine = [r for r in records if r.robot == robot]
+    task = task_of_problem(robot, _recorded_task(mine))
     taus = sorted({r.tau for r in mine if r.method != FULL})
     methods = sorted({r.method for r in mine if r.method != FULL}, key=method_sort_key)
 
@@ -318,7 +175,7 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
     for tau in taus:
         md += [
             figs.draw(
-                f"{_safe(robot)}_tau{tau}_convergence.png",
+                f"{safe_name(robot)}_tau{tau}_convergence.png",
                 lambda p, tau=tau: plots.convergence_plot(mine, robot, tau, p),
                 f"{robot} convergence tau={tau}",
             ),
@@ -326,7 +183,7 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
         ]
 
     md += ["### Selection probabilities", ""]
-    run = _pick(mine, lambda r: r.method == REFERENCE and r.theta is not None)
+    run = pick_run(mine, lambda r: r.method == REFERENCE and r.theta is not None)
     if run is None:
         md += [f"_No {REFERENCE} run of {robot} saved theta._", ""]
     else:
@@ -334,7 +191,7 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
             f"{REFERENCE}, tau = {run.tau}, seed {run.seed}; highlighted: the final placement.",
             "",
             figs.draw(
-                f"{_safe(robot)}_tau{run.tau}_seed{run.seed}_theta.png",
+                f"{safe_name(robot)}_tau{run.tau}_seed{run.seed}_theta.png",
                 lambda p: plots.theta_plot(
                     run.theta,
                     p,
@@ -356,7 +213,7 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
         for tau in taus:
             cells = []
             for method in methods:
-                r = _pick(mine, lambda r, m=method, t=tau: r.method == m and r.tau == t)
+                r = pick_run(mine, lambda r, m=method, t=tau: r.method == m and r.tau == t)
                 if r is None:
                     cells.append(_MISSING)
                 elif r.rest_positions is None:
@@ -364,20 +221,24 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
                 else:
                     cells.append(
                         figs.draw(
-                            f"{_safe(robot)}_{_safe(method)}_tau{tau}_seed{r.seed}_placement.png",
+                            f"{safe_name(robot)}_{safe_name(method)}_tau{tau}_seed{r.seed}_placement.png",
                             lambda p, r=r: plots.placement_picture(
-                                robot, r.rest_positions, p, f"{r.method}, tau = {r.tau}"
+                                robot,
+                                r.rest_positions,
+                                p,
+                                f"{r.method}, tau = {r.tau}",
+                                body=task.body(),
                             ),
                             f"{method} tau={tau}",
                         )
                     )
             rows.append([str(tau), *cells])
-        md += [_md_table(["tau", *methods], rows), ""]
+        md += [md_table(["tau", *methods], rows), ""]
 
     md += ["### Sensor contributions", ""]
     drew = False
     for tau in taus:
-        r = _pick(
+        r = pick_run(
             mine,
             lambda r, t=tau: (
                 r.method == REFERENCE
@@ -393,16 +254,17 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
         on = r.metric(HEADLINE_METRIC)
         md += [
             f"tau = {tau}, seed {r.seed}: test error with each sensor alone switched off"
-            + (f" (all sensors on: {_num(on)})." if on is not None else "."),
+            + (f" (all sensors on: {num(on)})." if on is not None else "."),
             "",
             figs.draw(
-                f"{_safe(robot)}_tau{tau}_seed{r.seed}_contributions.png",
+                f"{safe_name(robot)}_tau{tau}_seed{r.seed}_contributions.png",
                 lambda p, r=r: plots.contribution_map(
                     robot,
                     r.rest_positions,
                     r.metrics["contributions"],
                     p,
                     title=f"{robot}, tau = {r.tau}: sensor contributions",
+                    body=task.body(),
                 ),
                 f"{robot} contributions tau={tau}",
             ),
@@ -411,69 +273,7 @@ def _robot_section(robot: str, records: list[RunRecord], figs: _Figures) -> list
     if not drew:
         md += [f"_No {REFERENCE} run of {robot} recorded contributions._", ""]
 
-    if robot.startswith("grasp-"):
-        return md + _tactile_figures(robot, mine, figs)
-    md += ["### Latent traversal", ""]
-    run = _pick(mine, lambda r: r.method == REFERENCE and r.traversal_path is not None)
-    if run is None:
-        md += [f"_No {REFERENCE} run of {robot} wrote a latent traversal._", ""]
-    else:
-        md += [
-            f"{REFERENCE}, tau = {run.tau}, seed {run.seed}.",
-            "",
-            figs.draw(
-                f"{_safe(robot)}_tau{run.tau}_seed{run.seed}_traversal.png",
-                lambda p: plots.latent_traversal_picture(run.traversal_path, p),
-                f"{robot} latent traversal",
-            ),
-            "",
-        ]
-    return md
-
-
-def _tactile_figures(problem: str, mine: list[RunRecord], figs: _Figures) -> list[str]:
-    """Fig. 3-style content of a tactile problem: confusion matrices (shape) or predicted
-    against true stiffness, per budget and method, seed 0 (or the lowest seed)."""
-    from softsense.viz import plots
-
-    from ..data.grasp import SHAPE_CLASSES
-
-    shape = problem == "grasp-shape"
-    md = ["### Confusion matrices" if shape else "### Predicted stiffness", ""]
-    drew = False
-    for tau in sorted({r.tau for r in mine}):
-        for method in sorted({r.method for r in mine if r.tau == tau}, key=method_sort_key):
-            run = _pick(mine, lambda r, t=tau, m=method: r.tau == t and r.method == m)
-            title = f"{method}, tau = {tau}, seed {run.seed}"
-            name = f"{_safe(problem)}_{_safe(method)}_tau{tau}_seed{run.seed}"
-            if shape and "confusion" in run.metrics:
-                md += [
-                    figs.draw(
-                        f"{name}_confusion.png",
-                        lambda p, r=run, t=title: plots.confusion_plot(
-                            r.metrics["confusion"], SHAPE_CLASSES, p, t
-                        ),
-                        f"{problem} confusion {title}",
-                    ),
-                    "",
-                ]
-                drew = True
-            pred = run.path / "predictions.npz"
-            if not shape and pred.exists():
-                with np.load(pred) as f:
-                    truth, guess = f["truth_log10_E"], f["predicted_log10_E"]
-                md += [
-                    figs.draw(
-                        f"{name}_stiffness.png",
-                        lambda p, a=truth, b=guess, t=title: plots.stiffness_scatter(a, b, p, t),
-                        f"{problem} stiffness {title}",
-                    ),
-                    "",
-                ]
-                drew = True
-    if not drew:
-        md += ["_No run recorded test predictions._", ""]
-    return md
+    return md + task.report_section(robot, mine, figs)
 
 
 def _section(title: str, text: Callable[[], str]) -> list[str]:
@@ -503,7 +303,7 @@ def write_report(out: str | Path, path: str | Path | None = None) -> Path:
     md_path.parent.mkdir(parents=True, exist_ok=True)
     folder = md_path.parent / f"{md_path.stem}_files"
     folder.mkdir(parents=True, exist_ok=True)
-    figs = _Figures(folder, folder.name)
+    figs = Figures(folder, folder.name)
 
     skipped: list[tuple[Path, str]] = []
     records = load_runs(out, skipped=skipped)

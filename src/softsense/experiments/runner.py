@@ -21,42 +21,28 @@ from tqdm import tqdm
 from ..data.store import settings_differences
 from ..parallel import pool_results, ray_results
 from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
-from .config import GridConfig, RunConfig, task_settings, validate_grid
+from .config import GridConfig, RunConfig, validate_grid
 from .layout import is_done, read_json, run_dir, write_json
+from .tasks import TASKS, LearningTask
 
 
-def dataset_path(grid: GridConfig, problem: str) -> Path:
+def dataset_path(grid: GridConfig, task: LearningTask, problem: str) -> Path:
     """Where the grid's dataset of ``problem`` (a robot for proprioception, or a grasp task)
-    lives."""
+    of ``task`` lives (`LearningTask.dataset_file`)."""
     base = Path(grid.data_dir) if grid.data_dir else Path(grid.out) / "data"
-    if problem.startswith("grasp-"):
-        return base / f"{problem}-{grid.profile}.zarr"
-    return base / f"{problem}-motion-{grid.profile}.zarr"
+    return base / task.dataset_file(problem, grid.profile)
 
 
-def _problems(grid: GridConfig) -> list[tuple[str, str, str]]:
-    """(task, robot, problem) of every problem of the grid."""
-    from .tasks import TASKS
-
+def _problems(grid: GridConfig) -> list[tuple[LearningTask, str, str]]:
+    """(task, robot, problem) of every problem of the grid (`LearningTask.problems`)."""
     unknown = [t for t in grid.tasks if t not in TASKS]
     if unknown:
         raise ValueError(f"unknown tasks {unknown}; choose from {', '.join(TASKS)}")
-    out = []
-    for task in grid.tasks:
-        if task == "proprioception":
-            out += [(task, robot, robot) for robot in grid.robots]
-        else:
-            out.append((task, "gripper2d", task))
-    return out
-
-
-def _candidates(task: str, profile: str) -> int:
-    from ..data import grasp, motion
-
-    profiles = motion.PROFILES if task == "proprioception" else grasp.PROFILES
-    if profile not in profiles:
-        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(profiles)}")
-    return profiles[profile].candidates
+    return [
+        (TASKS[name], robot, problem)
+        for name in grid.tasks
+        for robot, problem in TASKS[name].problems(grid.robots)
+    ]
 
 
 def plan_runs(grid: GridConfig) -> list[RunConfig]:
@@ -71,9 +57,9 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
     runs = []
     order = sorted(grid.methods, key=lambda m: m != LEARNED)
     for task, robot, problem in _problems(grid):
-        settings = task_settings(task, grid.run)
-        candidates = _candidates(task, grid.profile)
-        data = str(dataset_path(grid, problem))
+        settings = task.settings(grid.run)
+        candidates = task.candidates(grid.profile)
+        data = str(dataset_path(grid, task, problem))
         for method in order:
             budgets = [candidates] if method == FULL else grid.budgets
             for budget in budgets:
@@ -88,7 +74,7 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
                             budget=budget,
                             seed=seed,
                             data=data,
-                            task=task,
+                            task=task.name,
                             manual=manual,
                             **settings,
                         )
@@ -115,10 +101,10 @@ def ensure_datasets(grid: GridConfig, workers: int | None, ray: str | None, prog
 
     for task, robot, problem in _problems(grid):
         generate(
-            "motion" if task == "proprioception" else task,
-            str(dataset_path(grid, problem)),
+            task.dataset_kind,
+            str(dataset_path(grid, task, problem)),
             profile=grid.profile,
-            robot=robot if task == "proprioception" else None,
+            robot=task.dataset_robot(robot),
             workers=workers,
             progress=progress,
             ray=ray,

@@ -53,15 +53,15 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return path
 
 
-def _robot_rest(robot_name: str) -> np.ndarray:
-    """(P, d) rest positions (m) of a library robot; a tactile problem name (``grasp-shape``,
-    ``grasp-stiffness``) means the gripper as the grasp datasets build it."""
+def robot_rest(robot_name: str, grasp: bool = False) -> np.ndarray:
+    """(P, d) rest positions (m) of the library robot ``robot_name``; ``grasp``: built as the
+    grasp datasets build it (`softsense.data.grasp.GRIPPER_PARAMS`, for gripper2d)."""
     from softsense.robots import make_robot  # viz sits right of robots in the flow
 
-    if robot_name.startswith("grasp-"):
+    if grasp:
         from softsense.data.grasp import GRIPPER_PARAMS
 
-        return np.asarray(make_robot("gripper2d", **GRIPPER_PARAMS).x, np.float64)
+        return np.asarray(make_robot(robot_name, **GRIPPER_PARAMS).x, np.float64)
     return np.asarray(make_robot(robot_name).x, np.float64)
 
 
@@ -200,7 +200,7 @@ def placement_picture(
         body: optional (P, d) positions to draw instead of the library robot (e.g. a custom
             shape or positions in another frame).
     """
-    x = _robot_rest(robot_name) if body is None else np.asarray(body, np.float64)
+    x = robot_rest(robot_name) if body is None else np.asarray(body, np.float64)
     s = np.asarray(rest_positions, np.float64).reshape(-1, x.shape[1])
     fig = _figure(4.0, 4.0)
     ax = fig.add_subplot()
@@ -238,7 +238,7 @@ def contribution_map(
             over it, i.e. what the sensor adds.
         body: optional (P, d) positions drawn instead of the library robot.
     """
-    x = _robot_rest(robot_name) if body is None else np.asarray(body, np.float64)
+    x = robot_rest(robot_name) if body is None else np.asarray(body, np.float64)
     s = np.asarray(rest_positions, np.float64).reshape(-1, x.shape[1])
     c = np.asarray(contributions, np.float64).reshape(-1)
     if len(c) != len(s):

@@ -1,0 +1,164 @@
+"""What every learning task answers, and the tensors it hands to `train.train_run`.
+
+A task (`LearningTask`) is one class holding all of its knowledge: its dataset kind and
+profiles, its robot, its default settings and which settings apply to it, how it loads its
+split data, builds its network, trains, scores and finishes a run, what its report section
+draws and whether its runs can be exported. The module imports neither torch nor the
+simulator: `RunConfig` and the grid's validation read the settings half of a task (the CLI
+imports it), and the methods that train import torch when they run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import numpy as np
+    import torch
+    from torch import nn
+
+    from ...data.torch_datasets import Normalizer
+    from ..config import RunConfig
+    from ..figures import Figures
+    from ..stats import RunRecord
+
+
+@dataclass
+class TaskData:
+    """Split tensors of a task.
+
+    ``points[s]``: (F, N, 3 d) frames (proprioception) or (S, T, N, 3 d) sequences (grasps);
+    ``targets[s]``: (F, N, 2 d) normalised body state, (S,) int64 classes or (S,) float32
+    standardised log10 E; ``readings_train``: (frames, N, 2 d) normalised training readings
+    (what the non-learned placement strategies look at); ``rest`` (N, d) metres;
+    ``rest_scaled`` (N, d) the network's rest-position input; ``info``: task specifics
+    (normalisers, label statistics)."""
+
+    points: dict[str, torch.Tensor]
+    targets: dict[str, torch.Tensor]
+    readings_train: np.ndarray
+    rest: np.ndarray
+    rest_scaled: np.ndarray
+    dim: int
+    reading_norm: Normalizer
+    info: dict = field(default_factory=dict)
+
+    @property
+    def num_candidates(self) -> int:
+        return self.points["train"].shape[-2]
+
+
+class LearningTask:
+    """One learning task: a registry entry of `softsense.experiments.tasks` (``TASKS``).
+
+    Subclasses set the class attributes and implement the training methods (`load`, `build`,
+    `loss`, `error`, `score`, `finish`); the other methods have defaults that fit a task
+    whose runs are filed under its own name on a fixed robot (the grasp tasks) and are
+    overridden where a task differs (proprioception runs on any motion robot).
+
+    Attributes:
+        name: the task's name (``--tasks``, `RunConfig.task`, ``model.json``'s ``task``).
+        dataset_kind: the ``softsense data generate`` KIND of its datasets.
+        robot: the robot every run of the task uses (``gripper2d`` for the grasp tasks), or
+            None: the task runs on each robot of the grid's ``robots``.
+        defaults: values of the `RunConfig` fields a run leaves as None.
+        metrics: the task's own keys in ``metrics.json`` (written by `finish`).
+        exportable: runs can be deployed (`experiments.export.load_observer`, ONNX).
+    """
+
+    name: str = ""
+    dataset_kind: str = ""
+    robot: str | None = None
+    defaults: dict[str, Any] = {}
+    metrics: tuple[str, ...] = ()
+    exportable: bool = False
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+    # ------------------------------------------------------------------ settings and data
+
+    def profiles(self) -> dict:
+        """The dataset profiles of `dataset_kind` (name -> profile with ``candidates``)."""
+        raise NotImplementedError
+
+    def candidates(self, profile: str) -> int:
+        """N, the candidate sensors of the task's ``profile`` datasets; ValueError naming the
+        profiles when ``profile`` is unknown."""
+        profiles = self.profiles()
+        if profile not in profiles:
+            raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(profiles)}")
+        return profiles[profile].candidates
+
+    def problems(self, robots: list[str]) -> list[tuple[str, str]]:
+        """(robot, problem) of every problem the task makes of a grid's ``robots``: one per
+        robot for a task without a fixed `robot`, else one on its robot."""
+        if self.robot is None:
+            return [(robot, self.problem(robot)) for robot in robots]
+        return [(self.robot, self.problem(self.robot))]
+
+    def problem(self, robot: str) -> str:
+        """The name a run on ``robot`` is filed and reported under: the robot for a task that
+        runs on any robot, else the task's own name."""
+        return robot if self.robot is None else self.name
+
+    def dataset_file(self, problem: str, profile: str) -> str:
+        """File name of a grid's dataset of ``problem``: ``<problem>-<kind>-<profile>.zarr``
+        (``arm2d-motion-quick.zarr``), or ``<kind>-<profile>.zarr`` when the problem is named
+        after the kind (``grasp-shape-quick.zarr``)."""
+        name = problem if problem == self.dataset_kind else f"{problem}-{self.dataset_kind}"
+        return f"{name}-{profile}.zarr"
+
+    def dataset_robot(self, robot: str) -> str | None:
+        """The ``robot`` argument of `softsense.data.generate` for a problem on ``robot``:
+        the robot for a task that runs on any robot, None where the dataset kind builds its
+        own (the grasp kinds build gripper2d)."""
+        return robot if self.robot is None else None
+
+    def check(self, cfg: RunConfig) -> None:
+        """ValueError (one line) when a setting of ``cfg`` does not apply to the task."""
+
+    def settings(self, run: dict) -> dict:
+        """The grid's shared run settings (`GridConfig.run`) that apply to a run of the task."""
+        return dict(run)
+
+    # ------------------------------------------------------------------ training
+
+    def load(self, cfg: RunConfig) -> TaskData:
+        """The dataset ``cfg.data`` split by trajectory (``cfg.split_seed``) into tensors."""
+        raise NotImplementedError
+
+    def build(self, cfg: RunConfig, data: TaskData, init_logit: float) -> nn.Module:
+        """The task's network over ``data.num_candidates`` candidates (selection logits start
+        at ``init_logit``)."""
+        raise NotImplementedError
+
+    def loss(self, cfg: RunConfig):
+        """``loss(model, batch) -> scalar tensor``, the training loss of one minibatch."""
+        raise NotImplementedError
+
+    def error(self, model, points, targets, mask=None) -> float:
+        """The task's error on ``points``/``targets`` (eval mode; ``mask``: the sensors on)."""
+        raise NotImplementedError
+
+    def score(self, model, points, targets, mask=None) -> float:
+        """What greedy rounding minimises (default: the error)."""
+        return self.error(model, points, targets, mask)
+
+    def finish(self, model, data: TaskData, folder: Path) -> dict:
+        """The task's metrics of the final network (keys `metrics`), and its task files."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ report
+
+    def body(self) -> np.ndarray | None:
+        """(P, d) rest positions (m) placement pictures draw the body from, or None: the
+        library robot named after the problem."""
+        return None
+
+    def report_section(self, problem: str, records: list[RunRecord], figs: Figures) -> list[str]:
+        """Markdown lines the task adds at the end of a problem's report section (``records``:
+        the problem's finished runs)."""
+        return []

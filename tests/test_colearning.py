@@ -114,8 +114,10 @@ def _mse(model, batch):
     return torch.mean((model(batch[0]) - batch[1]) ** 2)
 
 
-def _batches(pts, y, size=100):
-    perm = torch.randperm(len(pts))
+def _batches(pts, y, size=100, generator=None):
+    """Minibatches in a random order drawn from ``generator`` (pass the learner's: its stream
+    is saved with it, torch's global one is not)."""
+    perm = torch.randperm(len(pts), generator=generator)
     return [(pts[perm[i : i + size]], y[perm[i : i + size]]) for i in range(0, len(pts), size)]
 
 
@@ -137,7 +139,7 @@ def test_planted_sensors_are_recovered_with_exactly_tau_and_beat_random():
     model = _Regressor()
     learner = CoLearner(model, _mse, cfg)
     while not learner.done:
-        learner.epoch(_batches(pts, y))
+        learner.epoch(_batches(pts, y, generator=learner.generator))
     res = learner.result("planted")
     assert res.placement.indices == list(PLANTED)
     assert res.converged  # by the paper's stopping rule, not the epoch limit
@@ -152,7 +154,7 @@ def test_planted_sensors_are_recovered_with_exactly_tau_and_beat_random():
         baseline = _Regressor()
         fixed = CoLearner(baseline, _mse, CoLearningConfig(budget=3, finetune_epochs=30), mask)
         while not fixed.done:
-            fixed.epoch(_batches(pts, y))
+            fixed.epoch(_batches(pts, y, generator=fixed.generator))
         random_errors.append(_relative_test_error(baseline, test_pts, test_y))
     # Learned explains the target almost entirely; random placements miss most of it.
     assert learned_error < 0.05
@@ -172,16 +174,16 @@ def test_resumed_co_learning_ends_with_the_numbers_of_an_uninterrupted_one():
 
     whole = fresh()
     while not whole.done:
-        whole.epoch(_batches(pts, y, 50))
+        whole.epoch(_batches(pts, y, 50, whole.generator))
     part = fresh()
     for _ in range(5):  # stop inside phase 1 ...
-        part.epoch(_batches(pts, y, 50))
+        part.epoch(_batches(pts, y, 50, part.generator))
     state = part.state_dict()
     torch.manual_seed(123)  # ... lose the process (its RNG state) ...
     resumed = fresh()
     resumed.load_state_dict(state)  # ... and continue from the checkpoint
     while not resumed.done:
-        resumed.epoch(_batches(pts, y, 50))
+        resumed.epoch(_batches(pts, y, 50, resumed.generator))
     a, b = whole.result(), resumed.result()
     assert a.placement.indices == b.placement.indices
     np.testing.assert_array_equal(a.theta, b.theta)

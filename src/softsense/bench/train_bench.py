@@ -6,6 +6,10 @@ one CPU thread (the experiment runner trains one run per core). Measured: frames
 training step (forward, backward, Adam) while Algorithm 1 sparsifies (every candidate is read)
 and after the placement is fixed (tau points only); and the wall time of one deployed observer
 call (one frame of tau sensors -> full body state) in eval mode, median of many calls.
+
+Every random number (weights, synthetic frames, the chosen sensors, the training samples)
+comes from one generator seeded with 0: the benchmark leaves torch's global generator as it
+found it.
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ import time
 import torch
 
 from .. import __version__
-from ..models import ProprioceptionVAE, proprioception_loss
+from ..models import ProprioceptionVAE, drawing_from, proprioception_loss, seeded
+from ..placement.learned import share_generator
 
 
 def _train_fps(model, points, targets, steps: int) -> float:
@@ -42,13 +47,15 @@ def run_train_benchmark(
 ) -> dict:
     """Return a dict of the measured figures (see the module docstring)."""
     torch.set_num_threads(1)
-    torch.manual_seed(0)
-    model = ProprioceptionVAE(candidates, candidates, dim)
-    points = torch.randn(batch, candidates, 3 * dim)
-    targets = torch.randn(batch, candidates, 2 * dim)
+    gen = seeded(0)
+    with drawing_from(gen):
+        model = ProprioceptionVAE(candidates, candidates, dim)
+    share_generator(model, gen)  # the training steps' mask and latent samples
+    points = torch.randn(batch, candidates, 3 * dim, generator=gen)
+    targets = torch.randn(batch, candidates, 2 * dim, generator=gen)
     sparsify = _train_fps(model, points, targets, steps)
     mask = torch.zeros(candidates)
-    chosen = torch.randperm(candidates)[:budget].sort().values
+    chosen = torch.randperm(candidates, generator=gen)[:budget].sort().values
     mask[chosen] = 1.0
     model.select.fix(mask)
     fixed = _train_fps(model, points, targets, steps * 3)

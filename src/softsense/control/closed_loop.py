@@ -25,6 +25,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
+from ..models import drawing_from, seeded
 from ..sensing import sensor_readings_torch
 from ..sim.adjoint import CheckpointedRollout
 from ..sim.torch_bridge import simulate
@@ -244,13 +245,18 @@ def optimise_closed_loop(
     the controller's weights -- perturbing them by 1e-8 changed the distance walked by 0.7 cm
     (biped2d, docs/results.md) -- so the full-horizon gradient describes the walk only
     within a tiny neighbourhood; the truncated one is biased but well conditioned.
+
+    ``seed``: the fresh controller's weights come from a generator seeded with it (the
+    weights of ``torch.manual_seed(seed)`` then `LatentController`, without touching torch's
+    global generator); the search itself draws no random numbers.
     """
-    torch.manual_seed(seed)
     for p in observer.parameters():  # the observer is frozen: only the controller learns
         p.requires_grad_(False)
     latent = observer(torch.zeros(1, len(sensors), 2 * model.dim)).shape[-1]
     if controller is None:
-        controller = LatentController(latent, command_size(model.num_groups, hold), blind=blind)
+        with drawing_from(seeded(seed)):
+            outputs = command_size(model.num_groups, hold)
+            controller = LatentController(latent, outputs, blind=blind)
     params = list(controller.parameters())
     dtype = params[0].dtype
     search = BacktrackingAdam(parameters_to_vector(params).detach().double().numpy(), lr)
@@ -363,8 +369,12 @@ def imitate(
     drifts off the recorded latents at once, and a controller fitted to the exact points
     answers those nearby latents with large, arbitrary swings; noise makes it smooth around
     the gait. On biped2d (tau = 20) it raised the playback distance from 16.7 / 15.1 cm
-    (two fit seeds, no noise) to 19.7 / 18.0 cm at 0.2 (docs/results.md)."""
-    torch.manual_seed(seed)
+    (two fit seeds, no noise) to 19.7 / 18.0 cm at 0.2 (docs/results.md).
+
+    ``seed``: one generator seeded with it gives the controller's initial weights and then the
+    input noise (the stream of ``torch.manual_seed(seed)`` before; torch's global generator is
+    neither read nor changed)."""
+    gen = seeded(seed)
     steps = len(actuation)
     x, v, C, F = _state_tensors(state)
     reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
@@ -386,14 +396,19 @@ def imitate(
             previous = command
             x, v, C, F, readings = reader.advance(model, x, v, C, F, played)
     z, a = torch.stack(zs), torch.stack(targets)
-    controller = LatentController(z.shape[1], a.shape[1])
+    with drawing_from(gen):
+        controller = LatentController(z.shape[1], a.shape[1])
     opt = torch.optim.Adam(controller.parameters(), lr=lr)
     spread = input_noise * z.std(dim=0, correction=0, keepdim=True)  # 0 for one step
     reps = copies if input_noise > 0 else 1
     z_fit, a_fit = z.repeat(reps, 1), a.repeat(reps, 1)
     for _ in range(epochs):
         opt.zero_grad()
-        noisy = z_fit + spread * torch.randn_like(z_fit) if input_noise > 0 else z_fit
+        if input_noise > 0:
+            noise = torch.randn(z_fit.shape, generator=gen, dtype=z_fit.dtype)
+            noisy = z_fit + spread * noise
+        else:
+            noisy = z_fit
         loss = torch.mean((controller(noisy) - a_fit) ** 2)
         loss.backward()
         opt.step()

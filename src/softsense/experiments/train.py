@@ -16,8 +16,15 @@ or of another network -- raises `CheckpointError` naming it; with
 ``checkpoint.pt.corrupt-<n>``, one warning line goes to stderr, and the run trains from
 scratch.
 
+Randomness: the network is initialised from a generator seeded with ``RunConfig.seed``
+(`softsense.models.drawing_from`), and every draw of training -- the minibatch order, the read
+noise, the selection layer's and the VAE's samples -- comes from the run's `CoLearner`'s
+generator (seeded with the same seed, saved in the checkpoint); the validation and test noise
+from its own generator (``10_000 + seed``). torch's global generator is neither read nor
+changed, so a run's numbers do not depend on what ran before it in the process.
+
 Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
-epoch. For the learned method, the scores -- best validation epoch, minimum test error -- only
+epoch; they draw no random numbers. For the learned method, the scores -- best validation epoch, minimum test error -- only
 count epochs after the placement is fixed: before that the network reads more than tau sensors.
 
 The network a run keeps (``model.pt``, and everything computed from it: the task's pictures
@@ -38,6 +45,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..models import drawing_from, seeded
 from ..placement.baselines import PlacementData
 from ..placement.learned import CoLearningConfig
 from ..placement.methods import FixedPlacement, PlacementMethod, make_method
@@ -151,24 +159,23 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
     x_train, y_train = data.points["train"], data.targets["train"]
     trained = 0
     while not learner.done:
-        perm = torch.randperm(len(x_train))
+        gen = learner.generator  # the run's one stream: order, noise, then the epoch's samples
+        perm = torch.randperm(len(x_train), generator=gen)
         batches = [
             (
-                _noisy(x_train[perm[i : i + cfg.batch_size]], cfg),
+                _noisy(x_train[perm[i : i + cfg.batch_size]], cfg, gen),
                 y_train[perm[i : i + cfg.batch_size]],
             )
             for i in range(0, len(x_train), cfg.batch_size)
         ]
         phase = learner.phase
         loss = learner.epoch(bar.batches(batches, phase))
-        rng = torch.get_rng_state()  # evaluation draws no random numbers, but keep it exact
         curves["train_loss"].append(loss)
         curves["phase"].append({"warmup": 0, "sparsify": 1}.get(phase, 2))
         for split in ("train", "val", "test"):
             curves[f"{split}_error"].append(
                 task.error(model, data.points[split], data.targets[split])
             )
-        torch.set_rng_state(rng)
         best = _better(best, curves, model)
         state = {
             "learner": _learner_state_for_checkpoint(learner.state_dict()),
@@ -191,11 +198,13 @@ def _build(
     cfg: RunConfig, method: PlacementMethod, task, data: TaskData, bar: _Progress | None = None
 ):
     """(model, learner) of a run that starts from scratch: seeded, so building twice gives the
-    same network, placement and random stream. Every method goes through
+    same network, placement and random stream -- the weights from a generator seeded with
+    ``cfg.seed`` (torch's initialisers draw from the global generator, so the build runs in a
+    fork of it, `drawing_from`), the training stream from the learner's. Every method goes through
     `PlacementMethod.learner` with Algorithm 1's settings (a fixed one trains from phase 2)."""
     n = data.num_candidates
-    torch.manual_seed(cfg.seed)
-    model = task.build(cfg, data, float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))))
+    with drawing_from(seeded(cfg.seed)):
+        model = task.build(cfg, data, float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))))
     budget = method.budget(cfg.budget, n)
     if budget > n:
         raise ValueError(f"budget {budget} exceeds the {n} candidates of {cfg.data}")
@@ -394,9 +403,13 @@ def _training_score(task, model, data: TaskData):
     return lambda mask: task.score(model, *subset(), mask)
 
 
-def _noisy(points: torch.Tensor, cfg: RunConfig, generator=None) -> torch.Tensor:
+def _noisy(
+    points: torch.Tensor, cfg: RunConfig, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """Points with Gaussian read noise on the readings (the first 2 d features; readings are
-    normalised by their channel std, so sigma = ``cfg.noise``); the rest positions stay exact."""
+    normalised by their channel std, so sigma = ``cfg.noise``); the rest positions stay exact.
+    The noise comes from ``generator`` (None: torch's global generator; training passes the
+    learner's)."""
     if cfg.noise <= 0:
         return points
     channels = 2 * (points.shape[-1] // 3)

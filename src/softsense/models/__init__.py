@@ -1,9 +1,11 @@
 """Learned models: the PSFE with its sparse sensor selection layer, task heads, and the
-deployed observer (`observer`: raw readings of the placed sensors -> state in SI units)."""
+deployed observer (`observer`: raw readings of the placed sensors -> state in SI units), and
+`seeding` (networks built from an explicit generator)."""
 
 from .observer import DeployedObserver
 from .proprioception import ProprioceptionVAE, kl_divergence, proprioception_loss
 from .psfe import ESTIMATORS, PSFE, SparseSensorSelection, mlp
+from .seeding import drawing_from, seeded
 from .tactile import TactileLSTM
 
 __all__ = [
@@ -13,7 +15,9 @@ __all__ = [
     "ProprioceptionVAE",
     "SparseSensorSelection",
     "TactileLSTM",
+    "drawing_from",
     "kl_divergence",
     "mlp",
     "proprioception_loss",
+    "seeded",
 ]

@@ -30,7 +30,15 @@ class ProprioceptionVAE(nn.Module):
 
     ``forward(points)`` takes (B, N, 3 d) points ``[strain, strain rate, rest position]`` and
     returns ``(reconstruction (B, N_t, 2 d), mean (B, latent), log_var (B, latent))``.
+
+    Randomness: in training mode the latent sample's (B, latent) standard normals are drawn
+    from the attribute ``generator`` (None, the default: torch's global generator), as the
+    selection layer's uniforms are from ``select.generator``; `softsense.placement.CoLearner`
+    sets both to its own generator. Eval mode draws nothing.
     """
+
+    #: Where the latent sample's normals come from (None: torch's global generator).
+    generator: torch.Generator | None = None
 
     def __init__(
         self,
@@ -66,7 +74,10 @@ class ProprioceptionVAE(nn.Module):
     def forward(self, points: torch.Tensor, mask: torch.Tensor | None = None):
         mean, log_var = self.encode(points, mask)
         if self.training:
-            z = mean + torch.randn_like(mean) * torch.exp(0.5 * log_var)
+            eps = torch.randn(
+                mean.shape, generator=self.generator, dtype=mean.dtype, device=mean.device
+            )
+            z = mean + eps * torch.exp(0.5 * log_var)
         else:
             z = mean
         return self.decode(z), mean, log_var

@@ -47,7 +47,15 @@ class SparseSensorSelection(nn.Module):
     In training mode `forward` samples a mask (N,); in eval mode, and once `fix` has been
     called (Algorithm 1's rounding), the mask is deterministic: ``round(theta)`` or the fixed
     selection.
+
+    Randomness: a sample's U ~ Unif(0, 1) is drawn from the ``generator`` given to `forward`,
+    else from the attribute ``generator`` (a `torch.Generator` on the logits' device; None,
+    the default: torch's global generator). `softsense.placement.CoLearner` sets the
+    attribute to its own generator, so training draws nothing from the global stream.
     """
+
+    #: Where `forward` draws its uniforms when none is passed (None: torch's global generator).
+    generator: torch.Generator | None = None
 
     def __init__(
         self,
@@ -86,11 +94,13 @@ class SparseSensorSelection(nn.Module):
         return self.fixed_mask if self.fixed else torch.round(self.theta.detach())
 
     def forward(self, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(N,) mask: sampled in training mode, deterministic otherwise."""
+        """(N,) mask: sampled in training mode (N uniforms from ``generator``, else from
+        ``self.generator``), deterministic otherwise (draws nothing)."""
         if self.fixed or not self.training:
             return self.deterministic_mask()
         theta = self.theta
-        u = torch.rand(theta.shape, generator=generator, device=theta.device, dtype=theta.dtype)
+        gen = self.generator if generator is None else generator
+        u = torch.rand(theta.shape, generator=gen, device=theta.device, dtype=theta.dtype)
         if self.estimator == "paper":
             return _PaperBernoulli.apply(theta, u)
         if self.estimator == "straight_through":

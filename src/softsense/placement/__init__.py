@@ -35,6 +35,7 @@ _EXPORTS = {
     "co_learn": "learned",
     "greedy_round": "learned",
     "round_to_budget": "learned",
+    "share_generator": "learned",
     "FULL": "methods",
     "LEARNED": "methods",
     "METHODS": "methods",

@@ -26,8 +26,15 @@ stops as soon as ``sum(theta) < tau``), sensors are added until there are tau. T
 
 If phase 1 ran out of epochs with more than tau rounded on, the tau most probable are kept.
 
-A `CoLearner` has a ``state_dict`` (model, optimiser, phase, logs and torch's RNG), so an
-interrupted training resumes at the next epoch and ends with the numbers of an uninterrupted one.
+Randomness is explicit: a `CoLearner` owns a `torch.Generator` (``generator``, seeded with
+``CoLearningConfig.seed``) and gives it to every sampling layer of the model (`share_generator`:
+the selection layer's mask samples, the VAE's latent samples); a caller that shuffles or adds
+noise draws from it too (`softsense.experiments.train` does). Nothing reads or seeds torch's
+global generator, and scoring (eval mode) draws nothing, so it needs no save and restore.
+
+A `CoLearner` has a ``state_dict`` (model, optimiser, phase, logs and its generator's state),
+so an interrupted training resumes at the next epoch and ends with the numbers of an
+uninterrupted one.
 """
 
 from __future__ import annotations
@@ -57,7 +64,8 @@ class CoLearningConfig:
         warmup_epochs: epochs before phase 1 in which only the task network trains.
         max_sparsify_epochs: give up phase 1 after this many epochs (then round anyway).
         finetune_epochs: epochs of phase 2.
-        seed: seeds torch for the sampling of masks.
+        seed: seeds the learner's `torch.Generator` (the sampling of masks, and whatever the
+            caller draws from ``CoLearner.generator``).
         w_s_growth: w_s is multiplied by this after every phase-1 epoch (1: the paper's
             constant weight). Above 1, phase 1 starts gently -- the task gradient can tell the
             sensors apart before the sparsity term dominates -- and still ends in finite time.
@@ -127,6 +135,18 @@ def round_to_budget(theta: torch.Tensor, tau: int) -> tuple[torch.Tensor, int]:
     return mask, padded
 
 
+def share_generator(model: nn.Module, generator: torch.Generator | None) -> int:
+    """Make every sampling layer of ``model`` draw from ``generator``: each submodule whose
+    ``generator`` attribute is None or a `torch.Generator` (softsense's `SparseSensorSelection`
+    and `ProprioceptionVAE`) gets it. Returns how many submodules were given it."""
+    count = 0
+    for module in model.modules():
+        if isinstance(getattr(module, "generator", False), (torch.Generator, type(None))):
+            module.generator = generator
+            count += 1
+    return count
+
+
 def greedy_round(
     theta: torch.Tensor, tau: int, score: Callable[[torch.Tensor], float], pool: int = 0
 ) -> tuple[torch.Tensor, int]:
@@ -164,7 +184,13 @@ class CoLearner:
             lasts ``config.finetune_epochs`` -- how every non-learned baseline trains the same
             network, so methods differ only in where the sensors are.
         score: ``score(mask) -> float``, lower is better: the task error of the model with a
-            deterministic (N,) 0/1 mask, for ``config.rounding = "greedy"``.
+            deterministic (N,) 0/1 mask, for ``config.rounding = "greedy"``; it must draw no
+            random numbers from ``generator`` (eval mode draws none).
+
+    Attributes:
+        generator: the learner's `torch.Generator` (CPU), seeded with ``config.seed`` and
+            shared with the model's sampling layers (`share_generator`); its state is part of
+            `state_dict`.
     """
 
     def __init__(
@@ -186,7 +212,8 @@ class CoLearner:
             raise ValueError(
                 f"budget must lie in [1, {self.n}] (the number of candidates), got {tau}"
             )
-        torch.manual_seed(config.seed)
+        self.generator = torch.Generator().manual_seed(int(config.seed))
+        share_generator(model, self.generator)
         others = [p for p in model.parameters() if p is not select.logits]
         self.opt = torch.optim.Adam(
             [
@@ -227,9 +254,7 @@ class CoLearner:
     def _fix(self) -> None:
         theta, cfg = self.model.select.theta.detach(), self.config
         if cfg.rounding == "greedy":
-            rng = torch.get_rng_state()  # scoring is deterministic, but keep resume exact
             mask, self.padded = greedy_round(theta, cfg.budget, self.score, cfg.greedy_pool)
-            torch.set_rng_state(rng)
             self.model.train()
         else:
             mask, self.padded = round_to_budget(theta, cfg.budget)
@@ -317,7 +342,7 @@ class CoLearner:
             "losses": list(self.losses),
             "phases": list(self.phases),
             "counters": (self.phase1_epochs, self.converged, self.padded, self.finetuned),
-            "rng": torch.get_rng_state(),
+            "rng": self.generator.get_state(),  # (5056,) uint8, weights_only-loadable
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -331,7 +356,7 @@ class CoLearner:
         self.losses = list(state["losses"])
         self.phases = list(state["phases"])
         self.phase1_epochs, self.converged, self.padded, self.finetuned = state["counters"]
-        torch.set_rng_state(state["rng"])
+        self.generator.set_state(state["rng"])
         self._apply_phase()
 
 

@@ -2,9 +2,9 @@
 
 Every ``interval`` simulation steps the strain and strain-rate readings of the tau placed
 sensors (`sensor_readings_torch` on the particles' F and C) go through the frozen encoder of a
-proprioception run (`softsense.models.DeployedObserver`, latent mean, 8-d) to a small MLP that sets the
-actuation of every actuator group for the interval (tanh). Nothing else reaches the
-controller: no clock, no positions. How a command becomes actuation over the interval is the
+proprioception run (`softsense.models.DeployedObserver`, latent mean, 8-d) to a small MLP
+that sets the actuation of every actuator group for the interval (tanh). Nothing else reaches
+the controller: no clock, no positions. How a command becomes actuation over the interval is the
 ``hold`` (`held_actuation`); `softsense control` uses ``"line"``, a line segment from a start
 to an end value, both picked at each control step. The controller's weights are optimised
 with backtracking Adam (the open-loop baseline's search) by differentiating the distance

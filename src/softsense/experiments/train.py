@@ -24,8 +24,9 @@ from its own generator (``10_000 + seed``). torch's global generator is neither 
 changed, so a run's numbers do not depend on what ran before it in the process.
 
 Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
-epoch; they draw no random numbers. For the learned method, the scores -- best validation epoch, minimum test error -- only
-count epochs after the placement is fixed: before that the network reads more than tau sensors.
+epoch; they draw no random numbers. For the learned method, the scores -- best validation
+epoch, minimum test error -- only count epochs after the placement is fixed: before that the
+network reads more than tau sensors.
 
 The network a run keeps (``model.pt``, and everything computed from it: the task's pictures
 and predictions, the sensor contributions, an export) is the one of the best-validation epoch,
@@ -200,8 +201,9 @@ def _build(
     """(model, learner) of a run that starts from scratch: seeded, so building twice gives the
     same network, placement and random stream -- the weights from a generator seeded with
     ``cfg.seed`` (torch's initialisers draw from the global generator, so the build runs in a
-    fork of it, `drawing_from`), the training stream from the learner's. Every method goes through
-    `PlacementMethod.learner` with Algorithm 1's settings (a fixed one trains from phase 2)."""
+    fork of it, `drawing_from`), the training stream from the learner's. Every method goes
+    through `PlacementMethod.learner` with Algorithm 1's settings (a fixed one trains from
+    phase 2)."""
     n = data.num_candidates
     with drawing_from(seeded(cfg.seed)):
         model = task.build(cfg, data, float(np.log(cfg.init_theta / (1.0 - cfg.init_theta))))

@@ -211,6 +211,32 @@ def test_share_generator_reaches_every_sampling_layer_and_nothing_else():
     assert torch.equal(model.select(), a)  # the samples are the generator's
 
 
+def test_an_explicit_generator_argument_wins_and_eval_mode_draws_nothing():
+    from softsense.models import SparseSensorSelection, TactileLSTM
+
+    sel = SparseSensorSelection(30, "paper", init_logit=0.0).train()
+    sel.generator = seeded(1)
+    a = sel(generator=seeded(2))
+    assert torch.equal(sel.generator.get_state(), seeded(1).get_state())  # not drawn from
+    assert torch.equal(a, sel(generator=seeded(2)))
+    # Evaluation (what scoring and every split's error do) draws from nothing.
+    gen = seeded(3)
+    vae, lstm = ProprioceptionVAE(10, 6, 2), TactileLSTM(10, 2, outputs=4)
+    before = torch.get_rng_state()
+    for model in (vae, lstm):
+        share_generator(model, gen)
+        model.eval()
+    state = gen.get_state()
+    with torch.no_grad():
+        vae(torch.randn(4, 10, 6, generator=seeded(4)))
+        lstm(torch.randn(2, 3, 10, 6, generator=seeded(4)))
+    assert torch.equal(gen.get_state(), state)
+    vae.train()
+    vae(torch.randn(4, 10, 6, generator=seeded(4)))  # training mode does draw, from gen
+    assert not torch.equal(gen.get_state(), state)
+    assert torch.equal(torch.get_rng_state(), before)
+
+
 def test_a_colearner_seed_reproduces_its_training_whatever_ran_before():
     runs = []
     for disturb in (0, 1):

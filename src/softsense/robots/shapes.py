@@ -213,3 +213,37 @@ class TriangleMesh(Shape):
 
     def bounds(self):
         return self.vertices.min(axis=0), self.vertices.max(axis=0)
+
+
+@dataclass
+class Intersection(Shape):
+    """Points inside all of ``shapes``. Each shape after the first is tested only on the points
+    still inside, so put the cheapest, most selective shape (e.g. a `Box`) first."""
+
+    shapes: list[Shape]
+
+    def __post_init__(self) -> None:
+        if not self.shapes:
+            raise ValueError("Intersection needs at least one shape")
+        dims = {s.dim for s in self.shapes}
+        if len(dims) != 1:
+            raise ValueError(f"Intersection of shapes of different dimensions {sorted(dims)}")
+        self.dim = dims.pop()
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        mask = self.shapes[0].contains(points)
+        for s in self.shapes[1:]:
+            idx = np.nonzero(mask)[0]
+            if idx.size == 0:
+                break
+            mask[idx] = s.contains(points[idx])
+        return mask
+
+    def bounds(self):
+        los, his = zip(*(s.bounds() for s in self.shapes))
+        return np.max(los, axis=0), np.min(his, axis=0)
+
+    def is_empty(self) -> bool:
+        """True when the bounding boxes do not overlap (so no point can be inside)."""
+        lo, hi = self.bounds()
+        return bool(np.any(hi <= lo))

@@ -300,3 +300,23 @@ def test_simulate_bad_spec_file_is_one_line_and_exit_2(tmp_path, capsys, case):
     if case != "too-soft-for-gravity":  # a file problem names the file
         assert str(path) in err[0]
     assert not out.exists()
+
+
+def test_spec_schema_bounds_are_the_sim_ranges():
+    """The spec schema's bounds are the constants of `softsense.sim.model`, not copies."""
+    from softsense.robots.spec_schema import MaterialTable, schema
+
+    def bounds(field) -> tuple[float | None, float | None]:
+        lo = [getattr(m, "ge", None) for m in field.metadata if getattr(m, "ge", None) is not None]
+        hi = [getattr(m, "le", None) for m in field.metadata if getattr(m, "le", None) is not None]
+        return (lo[0] if lo else None), (hi[0] if hi else None)
+
+    fields = MaterialTable.model_fields
+    assert bounds(fields["E"]) == E_RANGE
+    assert bounds(fields["nu"]) == NU_RANGE
+    assert bounds(fields["density"]) == DENSITY_RANGE
+    for dim in (2, 3):
+        top = schema(dim).model_fields
+        assert bounds(top["amplitude"]) == (-MAX_AMPLITUDE, MAX_AMPLITUDE)
+        # A spec's actuation_strength must be > 0 (as before): its lower bound is gt=0, not ge.
+        assert bounds(top["actuation_strength"]) == (None, ACTUATION_STRENGTH_RANGE[1])

@@ -591,3 +591,226 @@ def test_module_docstring_example_builds(tmp_path):
     robot = load_robot_spec(tmp_path / "doc.toml")
     assert robot.num_groups == 1 and robot.meta == {"author": "me"}
     assert set(np.unique(robot.E)) == {5e4, 1e5}
+
+
+# ---------------------------------------------------------------------------------------------
+# The schema (issue 16): pydantic models with the messages above, and a few more cases
+# ---------------------------------------------------------------------------------------------
+
+ALLOWED_TOP = (
+    "name, dim, spacing, regions, frequency, amplitude, actuation_strength, material, phases, meta"
+)
+
+MORE_BAD_SPECS = [
+    # (id, dotted path to change, new value, the whole expected message)
+    (
+        "unknown-top-lists-allowed",
+        "spacng",
+        0.01,
+        f"spacng: unknown field (did you mean 'spacing'? allowed: {ALLOWED_TOP})",
+    ),
+    (
+        "unknown-shape-lists-allowed",
+        "regions.1.shape.radios",
+        1,
+        "regions[1].shape.radios: unknown field (did you mean 'radius'? allowed: center, radius,"
+        " type, rotate, about)",
+    ),
+    (
+        "length-before-entries",
+        "regions.1.shape.center",
+        [0.1, "x", 0.3],
+        "regions[1].shape.center: expected 2 numbers (dim = 2), got 3",
+    ),
+    (
+        "polygon-count-before-vertices",
+        "regions.0.shape",
+        {"type": "polygon", "vertices": [[0, 0], [1, "x"]]},
+        "regions[0].shape.vertices: a polygon needs >= 3 vertices, got 2",
+    ),
+    (
+        "polygon-zero-area",
+        "regions.0.shape",
+        {"type": "polygon", "vertices": [[0, 0], [0.1, 0], [0.2, 0]]},
+        "regions[0].shape.vertices: the polygon has zero area",
+    ),
+    (
+        "type-null",
+        "regions.0.shape.type",
+        None,
+        "regions[0].shape.type: unknown shape type None (expected one of box, ball, polygon, mesh)",
+    ),
+    (
+        "shape-key-not-a-string",
+        "regions.0.shape",
+        {5: 1},
+        "regions[0].shape: keys must be strings, got int 5",
+    ),
+    ("meta-key-not-a-string", "meta", {5: 1}, "meta: keys must be strings, got int 5"),
+    ("described-as-given", "spacing", (1, 2), "spacing: expected a number, got tuple (1, 2)"),
+    ("name-blank", "name", "  ", "name: expected a non-empty string, got str '  '"),
+    ("group-float", "regions.1.group", 1.0, "regions[1].group: expected an integer, got float 1.0"),
+    ("E-bool", "material.E", True, "material.E: expected a number, got bool True"),
+    ("union-empty", "regions.0", {"union": []}, "regions[0].union: needs at least one shape"),
+    (
+        "shape-and-union",
+        "regions.0.union",
+        [{"type": "ball", "center": [0, 0], "radius": 0.1}],
+        "regions[0]: needs exactly one of 'shape' or 'union'",
+    ),
+    (
+        "shape-about-alone",
+        "regions.0.shape.about",
+        [0, 0],
+        "regions[0].shape.about: given without 'rotate'",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [c[1:] for c in MORE_BAD_SPECS],
+    ids=[c[0] for c in MORE_BAD_SPECS],
+)
+def test_more_bad_specs_give_the_whole_message(path, value, message):
+    spec = robot_spec_dict()
+    _set(spec, path, value)
+    with pytest.raises(RobotSpecError) as info:
+        robot_from_spec(spec)
+    assert str(info.value) == message
+
+
+def robot_spec_3d() -> dict:
+    """A valid 3D spec with a mesh region whose file does not exist (checked after the spec's
+    own tables, so a table error is always the one reported)."""
+    return {
+        "name": "cube",
+        "dim": 3,
+        "spacing": 0.02,
+        "regions": [
+            {"shape": {"type": "box", "lo": [0, 0, 0], "hi": [0.1, 0.1, 0.1]}},
+            {"shape": {"type": "mesh", "path": "none.stl", "scale": [1, 1, 1]}, "paint_only": True},
+        ],
+    }
+
+
+BAD_SPECS_3D = [
+    (
+        "rotate-number",
+        "regions.0.rotate",
+        30,
+        "regions[0].rotate: in 3D, expected an axis-angle vector [x, y, z] in degrees (direction"
+        " = axis, length = angle), got int 30",
+    ),
+    (
+        "polygon",
+        "regions.0.shape",
+        {"type": "polygon", "vertices": [[0, 0], [1, 0], [1, 1]]},
+        "regions[0].shape.type: 'polygon' is 2D only; this robot has dim = 3",
+    ),
+    (
+        "vector-short",
+        "regions.0.shape.lo",
+        [0, 0],
+        "regions[0].shape.lo: expected 3 numbers (dim = 3), got 2",
+    ),
+    (
+        "scale-entry",
+        "regions.1.shape.scale",
+        [1, -1, 1],
+        "regions[1].shape.scale: must be > 0, got [1.0, -1.0, 1.0]",
+    ),
+    ("scale-number", "regions.1.shape.scale", 0, "regions[1].shape.scale: must be > 0, got 0"),
+    (
+        "watertight-str",
+        "regions.1.shape.require_watertight",
+        "yes",
+        "regions[1].shape.require_watertight: expected true or false, got str 'yes'",
+    ),
+    ("mesh-file", "regions.1.shape.scale", 2, "regions[1].shape.path: mesh file not found: "),
+]
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"), [c[1:] for c in BAD_SPECS_3D], ids=[c[0] for c in BAD_SPECS_3D]
+)
+def test_bad_3d_spec_names_the_field(tmp_path, path, value, message):
+    spec = robot_spec_3d()
+    _set(spec, path, value)
+    with pytest.raises(RobotSpecError) as info:
+        robot_from_spec(spec, base_dir=tmp_path)
+    assert str(info.value).startswith(message), str(info.value)
+
+
+def test_first_error_in_reading_order():
+    """With several mistakes the one reported is the first a reader meets: a table's unknown
+    key before its values, an earlier region before a later one, `dim` before the vectors."""
+    spec = robot_spec_dict()
+    spec["regions"][1]["shape"]["radios"] = 1
+    spec["regions"][1]["shape"]["radius"] = -1
+    with pytest.raises(RobotSpecError, match=r"^regions\[1\]\.shape\.radios: unknown field"):
+        robot_from_spec(spec)
+    spec = robot_spec_dict()
+    spec["regions"][2]["group"] = "one"
+    spec["regions"][0]["shape"]["hi"] = [0.2, "x"]
+    with pytest.raises(RobotSpecError, match=r"^regions\[0\]\.shape\.hi\[1\]: expected a number"):
+        robot_from_spec(spec)
+    spec = robot_spec_3d()
+    spec["dim"] = 4
+    with pytest.raises(RobotSpecError, match=r"^dim: must be 2 or 3, got 4$"):
+        robot_from_spec(spec)
+    spec = robot_spec_dict()
+    del spec["name"]
+    spec["spacing"] = "fine"
+    with pytest.raises(RobotSpecError, match=r"^name: required field is missing$"):
+        robot_from_spec(spec)
+
+
+def test_spec_written_in_python_with_numpy_and_tuples():
+    """Tuples, NumPy arrays and NumPy scalars build the robot their plain values build; a 3D
+    `rotate` may be an array too."""
+    plain = robot_spec_dict()
+    plain["regions"][1]["rotate"] = 20
+    numpyish = copy.deepcopy(plain)
+    numpyish["spacing"] = np.float64(0.01)
+    numpyish["material"]["E"] = np.float32(5e4)
+    numpyish["dim"] = np.int64(2)
+    numpyish["regions"][0]["shape"]["hi"] = np.array([0.2, 0.05])
+    numpyish["regions"][1]["shape"]["center"] = (0.05, 0.05)
+    numpyish["regions"][1]["group"] = np.int32(0)
+    numpyish["regions"][1]["rotate"] = np.float64(20)
+    numpyish["meta"] = {"kept": (1, 2)}
+    a, b = robot_from_spec(plain), robot_from_spec(numpyish)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.group, b.group)
+    np.testing.assert_array_equal(a.E, b.E)
+    assert b.meta == {"kept": (1, 2)}  # meta is kept as given
+    cube = robot_spec_3d()
+    cube["regions"] = cube["regions"][:1]
+    turned = copy.deepcopy(cube)
+    cube["regions"][0]["rotate"] = [0, 0, 30]
+    turned["regions"][0]["rotate"] = np.array([0.0, 0.0, 30.0])
+    np.testing.assert_array_equal(robot_from_spec(cube).x, robot_from_spec(turned).x)
+
+
+def test_schema_is_pydantic_and_imported_only_for_a_spec():
+    import subprocess
+    import sys
+
+    import pydantic
+
+    from softsense.robots.spec_schema import schema
+
+    for dim in (2, 3):
+        model = schema(dim)
+        assert issubclass(model, pydantic.BaseModel)
+        assert model.model_config["extra"] == "forbid" and model.model_config["strict"]
+    code = (
+        "import sys, softsense.robots; assert 'pydantic' not in sys.modules; "
+        "from softsense.robots.spec import robot_from_spec; "
+        "robot_from_spec({'name': 'b', 'dim': 2, 'spacing': 0.05, 'regions': "
+        "[{'shape': {'type': 'box', 'lo': [0, 0], 'hi': [0.2, 0.2]}}]}); "
+        "print('pydantic' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"

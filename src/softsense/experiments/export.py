@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..models import ProprioceptionVAE
+from ..models import ProprioceptionVAE, drawing_from, seeded
 from ..models.observer import OUTPUTS, DeployedObserver
 from ..placement import Placement
 from .config import check_output_folder
@@ -138,7 +138,10 @@ def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) ->
     # shaped the network and is not a parameter here would fail `load_state_dict` below.
     params = inspect.signature(ProprioceptionVAE).parameters
     try:
-        model = ProprioceptionVAE(**{k: v for k, v in spec.items() if k in params})
+        # The initial weights are overwritten below; built from a private generator so that
+        # loading a run neither reads nor advances the caller's global random stream.
+        with drawing_from(seeded(0)):
+            model = ProprioceptionVAE(**{k: v for k, v in spec.items() if k in params})
     except TypeError as e:
         raise RunFolderError(f"{run / 'model.json'}: bad constructor arguments ({e})") from None
     state = _read(run / "model.pt", lambda f: torch.load(f, map_location="cpu", weights_only=True))

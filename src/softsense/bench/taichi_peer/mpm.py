@@ -150,6 +150,19 @@ def sim_class() -> type:
             return base, fx, w, inside
 
         @ti.func
+        def node_weight(self, w: ti.template(), fx, off: ti.template()):
+            """Weight of the stencil node ``base + off`` (the product of the per-axis weights
+            ``w``) and its offset ``dpos = (off - fx) dx`` (m) from the particle.
+
+            ``off`` is a compile-time offset in ``{0, 1, 2}^d`` (a ``ti.static`` loop variable).
+            """
+            dpos = (ti.cast(off, ti.f32) - fx) * self.dx
+            weight = 1.0
+            for d in ti.static(range(self.dim)):
+                weight *= w[off[d]][d]
+            return weight, dpos
+
+        @ti.func
         def rotation(self, Fp):
             """Rotation R of the polar decomposition F = R S.
 
@@ -203,10 +216,7 @@ def sim_class() -> type:
                 mv = m * self.v[src, p]
                 if inside:
                     for off in ti.static(ti.grouped(ti.ndrange(*([3] * dim)))):
-                        dpos = (ti.cast(off, ti.f32) - fx) * dx
-                        weight = 1.0
-                        for d in ti.static(range(dim)):
-                            weight *= w[off[d]][d]
+                        weight, dpos = self.node_weight(w, fx, off)
                         node = base + off
                         self.grid_mv[node] += weight * (mv + A @ dpos)
                         self.grid_m[node] += weight * m
@@ -275,10 +285,7 @@ def sim_class() -> type:
                 new_C = ti.Matrix.zero(ti.f32, dim, dim)
                 if inside:
                     for off in ti.static(ti.grouped(ti.ndrange(*([3] * dim)))):
-                        dpos = (ti.cast(off, ti.f32) - fx) * dx
-                        weight = 1.0
-                        for d in ti.static(range(dim)):
-                            weight *= w[off[d]][d]
+                        weight, dpos = self.node_weight(w, fx, off)
                         gv = self.grid_v[base + off]
                         new_v += weight * gv
                         new_C += weight * gv.outer_product(dpos)

@@ -14,7 +14,7 @@ Subcommands:
   bench sim   simulator throughput (particle-steps/s), forward and forward+backward
   bench train proprioception training throughput and deployed observer latency
 
-One module per command family: `sim` (demo, robots, show, simulate), `pick`, `data`,
+One module per command family: `demo`, `sim` (robots, show, simulate), `pick`, `data`,
 `experiment` (experiment, report), `control`, `export` and `bench`. Each has an
 ``add_parsers(sub)`` that adds its subcommands (``set_defaults(func=cmd_...)``) and holds those
 ``cmd_*`` functions, which import the heavy packages (Warp, PyTorch, robots) only when they run.

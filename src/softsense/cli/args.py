@@ -15,6 +15,9 @@ and exit code 2:
 - `check_device` refuses a ``--device`` Warp cannot run on (it imports Warp, only when a
   device is given).
 - `MAX_*`, `NONNEG`, `POSITIVE`, `SEED` and `WORKERS` are the ranges of the commands' numbers.
+- `add_settings` generates the flags of a settings dataclass (``softsense experiment``'s
+  training flags from `softsense.experiments.config.RunSettings`): names, defaults, help,
+  choices and checked ranges all come from the fields.
 
 The robot and method names below mirror ``softsense.robots.library.ROBOTS`` and
 ``softsense.experiments.config.METHODS`` for help texts only, the dataset kinds
@@ -115,8 +118,10 @@ def float_in(
     hi: float | None = None,
     *,
     lo_open: bool = False,
+    hi_open: bool = False,
 ) -> Callable[[str], float]:
-    """A ``type=`` function: a finite number in ``[lo, hi]`` (``(lo, hi]`` if ``lo_open``).
+    """A ``type=`` function: a finite number in ``[lo, hi]`` (``lo`` excluded if ``lo_open``,
+    ``hi`` if ``hi_open``).
 
     NaN and infinities are refused; the message names the range.
     """
@@ -126,8 +131,9 @@ def float_in(
             return "a finite number"
         if lo_open and hi is None:
             return f"a number > {lo:g}"
-        if lo_open:
-            return f"a number in ({lo:g}, {hi:g}]"
+        if lo_open or hi_open:
+            left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+            return f"a number in {left}{lo:g}, {hi:g}{right}"
         return f"a number {_bounds(lo, hi, lambda v: f'{v:g}')}"
 
     def parse(text: str) -> float:
@@ -139,7 +145,7 @@ def float_in(
         if ok and lo is not None:
             ok = value > lo if lo_open else value >= lo
         if ok and hi is not None:
-            ok = value <= hi
+            ok = value < hi if hi_open else value <= hi
         if not ok:
             raise argparse.ArgumentTypeError(f"expected {describe()}, got {_clip(text)!r}")
         return value
@@ -160,6 +166,48 @@ NONNEG = int_in(0, MAX_COUNT)
 POSITIVE = int_in(1, MAX_COUNT)
 SEED = int_in(0, 2**32 - 1)
 WORKERS = int_in(1, MAX_WORKERS)
+
+
+def checked_type(bounds) -> Callable[[str], object]:
+    """The ``type=`` function of a number setting whose allowed values are ``bounds`` (a
+    ``softsense.experiments.config.Range``: ``kind``, ``lo``, ``lo_open``, ``hi``,
+    ``hi_open``); integers without an upper bound go up to `MAX_COUNT`."""
+    if bounds.kind is int:
+        return int_in(int(bounds.lo), MAX_COUNT if bounds.hi is None else int(bounds.hi))
+    return float_in(bounds.lo, bounds.hi, lo_open=bounds.lo_open, hi_open=bounds.hi_open)
+
+
+def flag_of(name: str) -> str:
+    """The command-line flag of a settings field: ``w_s_growth`` -> ``--w-s-growth``."""
+    return "--" + name.replace("_", "-")
+
+
+def add_settings(parser: argparse.ArgumentParser, cls: type, first: tuple[str, ...] = ()) -> None:
+    """Add one flag per field of the settings dataclass ``cls`` to ``parser``: the flag is
+    `flag_of` the field's name, its default the field's default, its ``type`` `checked_type`
+    of the field's ``metadata["bounds"]`` (numbers are checked while parsing), its
+    ``choices`` the field's ``metadata["choices"]`` and its help ``metadata["help"]`` (or the
+    field's one-line ``metadata["doc"]`` and its default). The flags of the fields named in
+    ``first`` come first, in that order, then the others in field order. The parsed values
+    land under the field names (``args.w_s_growth``): ``cls(**{f: getattr(args, f) ...})``.
+    """
+    from dataclasses import fields
+
+    by_name = {f.name: f for f in fields(cls)}
+    for name in (*first, *(n for n in by_name if n not in first)):
+        f = by_name[name]
+        meta = f.metadata
+        kwargs: dict = {"default": f.default, "dest": name}
+        if meta.get("bounds") is not None:
+            kwargs["type"] = checked_type(meta["bounds"])
+        if meta.get("choices"):
+            kwargs["choices"] = list(meta["choices"])
+        text = meta.get("help")
+        if text is None:
+            default = "task default" if f.default is None else "default: %(default)s"
+            doc = meta["doc"].replace("%", "%%")
+            text = f"{doc[:-1]}; {default})" if doc.endswith(")") else f"{doc} ({default})"
+        parser.add_argument(flag_of(name), help=text, **kwargs)
 
 
 def _clip(text: str, n: int = 40) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from .args import MAX_SECONDS, NONNEG, POSITIVE, WORKERS, check_out_dir, float_in, int_in
@@ -12,15 +13,26 @@ def add_parsers(sub) -> None:
     p = sub.add_parser(
         "control",
         help="closed-loop walking from tau sensors through the learned observer",
-        description="Train proprioception on ROBOT with a learned placement of --sensors "
-        "sensors (or reuse it), freeze its encoder as the observer, and optimise, through the "
+        description="Train proprioception on ROBOT with a learned placement of --budget "
+        "(tau) sensors (or reuse it), freeze its encoder as the observer, and optimise, through the "
         "differentiable simulator, a small MLP from the 8-d latent to the actuation, so the "
         "robot walks towards +x. Compared with a blind controller (constant input) and the "
         "open-loop sinusoid controller at the same number of iterations. Writes "
         "OUT/control.json, closed_loop.gif, latent.png and distance.png.",
     )
     p.add_argument("robot", help="a legged library robot (biped2d, elephant2d, ...)")
-    p.add_argument("--sensors", type=int_in(1, 400), default=20, help="tau (default: %(default)s)")
+    p.add_argument(
+        "--budget",
+        type=int_in(1, 400),
+        default=20,
+        help="tau, the number of sensors (default: %(default)s; --sensors, its old name, "
+        "still works)",
+    )
+    # The old name of --budget: accepted, not listed (SUPPRESS: no default of its own).
+    p.add_argument(
+        "--sensors", dest="budget", type=int_in(1, 400), default=argparse.SUPPRESS,
+        help=argparse.SUPPRESS,
+    )  # fmt: skip
     p.add_argument("--out", default="control-output", help="output folder (default: %(default)s)")
     p.add_argument(
         "--seconds",
@@ -78,7 +90,7 @@ def cmd_control(args) -> int:
 
     summary = run_control(
         args.robot,
-        args.sensors,
+        args.budget,
         args.out,
         seconds=args.seconds,
         iterations=args.iterations,

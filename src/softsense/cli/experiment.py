@@ -5,11 +5,27 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .args import METHOD_NAMES, NONNEG, POSITIVE, WORKERS, check_out_dir, float_in
+from .args import METHOD_NAMES, POSITIVE, WORKERS, add_settings, check_out_dir
+
+#: The `RunSettings` flags ``softsense experiment --help`` lists first (the order they had
+#: when written by hand); the other fields follow in field order.
+CLI_FIRST = (
+    "epochs",
+    "max_sparsify_epochs",
+    "warmup_epochs",
+    "w_s",
+    "estimator",
+    "rounding",
+    "noise",
+    "frame_stride",
+    "reading_scale",
+)
 
 
 def add_parsers(sub) -> None:
     """Add ``experiment`` and ``report`` to ``sub``."""
+    from ..experiments.config import RunSettings  # no torch, Warp or Zarr: the parser stays cheap
+
     p = sub.add_parser(
         "experiment",
         help="run an experiment grid (tasks x robots x budgets x methods x seeds)",
@@ -46,50 +62,9 @@ def add_parsers(sub) -> None:
         default=["proprioception"],
         help="proprioception (on --robots), grasp-shape, grasp-stiffness (on gripper2d)",
     )
-    p.add_argument(
-        "--epochs",
-        type=NONNEG,
-        default=None,
-        help="fine-tuning epochs once the learned placement is fixed (task default); every "
-        "fixed placement trains warmup + max-sparsify + this many, a learned run's most",
-    )
-    p.add_argument("--max-sparsify-epochs", type=NONNEG, default=None, help="(task default)")
-    p.add_argument("--warmup-epochs", type=NONNEG, default=10)
-    p.add_argument(
-        "--w-s", type=float_in(0.0), default=None, help="sparsity weight w_s (task default)"
-    )
-    p.add_argument(
-        "--estimator", default="straight_through", help="paper, straight_through, concrete"
-    )
-    p.add_argument(
-        "--rounding",
-        default="greedy",
-        choices=["greedy", "theta"],
-        help="how Algorithm 1 completes a rounding with fewer than tau sensors: greedy (each "
-        "added sensor is the one the phase-1 network reads best, scored on training data) "
-        "or theta (the most probable); default: %(default)s",
-    )
-    p.add_argument(
-        "--noise",
-        type=float_in(0.0),
-        default=0.0,
-        help="Gaussian read noise, fraction of each channel's std (paper Table IV: 0.01)",
-    )
-    p.add_argument(
-        "--frame-stride",
-        type=POSITIVE,
-        default=1,
-        help="tactile tasks: the LSTM reads every k-th frame of a grasp, the last included "
-        "(default %(default)s: all; a learned run's phase 1 costs k times less)",
-    )
-    p.add_argument(
-        "--reading-scale",
-        default=None,
-        choices=["channel", "sensor"],
-        help="standardise the readings per channel over all sensors, or each sensor on its "
-        "own (task default: channel for proprioception, sensor for the tactile tasks; "
-        "sensor is tactile-only)",
-    )
+    # The training settings: one flag per `RunSettings` field (name, default, help, checked
+    # range and choices from the field); today's flags first, in their order.
+    add_settings(p, RunSettings, first=CLI_FIRST)
     p.add_argument("--no-report", action="store_true", help="skip writing the report")
     p.set_defaults(func=cmd_experiment)
     r = sub.add_parser(
@@ -112,6 +87,7 @@ def cmd_experiment(args) -> int:
     check_out_dir(args.out)
     check_out_dir(args.data_dir, "--data-dir")
     from ..experiments import GridConfig, run_grid
+    from ..experiments.config import RUN_SETTINGS, RunSettings
 
     grid = GridConfig(
         robots=args.robots,
@@ -123,17 +99,7 @@ def cmd_experiment(args) -> int:
         data_dir=args.data_dir,
         manual_dir=args.manual_dir,
         tasks=args.tasks,
-        run={
-            "epochs": args.epochs,
-            "max_sparsify_epochs": args.max_sparsify_epochs,
-            "warmup_epochs": args.warmup_epochs,
-            "w_s": args.w_s,
-            "estimator": args.estimator,
-            "noise": args.noise,
-            "rounding": args.rounding,
-            "frame_stride": args.frame_stride,
-            "reading_scale": args.reading_scale,
-        },
+        run=RunSettings(**{name: getattr(args, name) for name in RUN_SETTINGS}),
     )
     run_grid(grid, workers=args.workers, ray=args.ray)
     if not args.no_report:

@@ -1,15 +1,22 @@
 """Typed configuration of one training run (any task) and of an experiment grid.
 
-A `RunConfig` is saved as ``config.json`` next to the run's results; the run is reproducible
-from it (dataset + seed). CLI flags of ``softsense experiment`` map onto `GridConfig`.
+Settings are typed once. `RunSettings` holds every training setting a grid shares, one
+`setting` per field: its default, its one-line doc, its allowed range (`Range`) and choices,
+and the help text of its ``softsense experiment`` flag (``softsense.cli.args.add_settings``
+generates the flags from these fields). `RunConfig` is a run's identity (robot, method,
+budget, seed, data, task, manual) followed by the fields of `RunSettings`, with the same
+defaults (added by `_with_run_settings`, so no default is written twice). A `RunConfig` is
+saved as ``config.json`` next to the run's results; the run is reproducible from it (dataset
++ seed). `GridConfig.run` is a `RunSettings`.
 """
 
 from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 # The placement methods an experiment can compare (``learned`` is Algorithm 1): one registry,
 # `softsense.placement.methods`; re-exported here for the callers of `METHODS`.
@@ -19,19 +26,256 @@ from .tasks import DEFAULT_TASK, TASKS
 __all__ = [
     "METHODS",
     "READING_SCALES",
+    "ROUNDINGS",
     "GridConfig",
+    "Range",
     "RunConfig",
+    "RunSettings",
     "check_output_folder",
+    "run_settings",
     "validate_grid",
 ]
 
 #: How the network's input readings are standardised (`RunConfig.reading_scale`).
 READING_SCALES = ("channel", "sensor")
+#: How Algorithm 1 completes a rounding (the names of ``softsense.placement.learned.ROUNDINGS``,
+#: which needs torch; a test keeps them equal).
+ROUNDINGS = ("greedy", "theta")
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a number setting may take: ``kind`` (int or float) from ``lo`` (excluded if
+    ``lo_open``) up to ``hi`` (None: unbounded; excluded if ``hi_open``); floats must be
+    finite. ``what`` says what the number is (in the message). `RunConfig` refuses a value
+    out of range with `message`; the CLI checks the same range while parsing."""
+
+    kind: type
+    lo: float
+    lo_open: bool = False
+    hi: float | None = None
+    hi_open: bool = False
+    what: str = ""
+
+    def admits(self, value: object) -> bool:
+        """Whether ``value`` is a number of this kind in range (True/False are not numbers)."""
+        if self.kind is int:
+            number = _is_int(value)
+        else:
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            number = number and math.isfinite(value)
+        if not number:
+            return False
+        ok = value > self.lo if self.lo_open else value >= self.lo
+        if self.hi is not None:
+            ok = ok and (value < self.hi if self.hi_open else value <= self.hi)
+        return ok
+
+    def message(self, name: str, value: object) -> str:
+        """One line: ``name`` must lie in the range, got ``value``."""
+        if self.hi is not None:
+            left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+            return f"{name} must lie in {left}{self.lo:g}, {self.hi:g}{right}, got {value}"
+        if self.kind is int:
+            return f"{name} must be an integer >= {self.lo}, got {value!r}"
+        bound = f"> {self.lo:g}" if self.lo_open else f">= {self.lo:g}"
+        return f"{name} must be {bound} and finite ({self.what}), got {value!r}"
+
+
+def setting(
+    default: Any,
+    doc: str,
+    *,
+    bounds: Range | None = None,
+    choices: tuple[str, ...] | None = None,
+    cli_help: str | None = None,
+) -> Any:
+    """A `RunSettings` field: ``default`` (None: the task's default, `LearningTask.defaults`),
+    ``doc`` (one line: what the setting is), ``bounds`` (numbers) or ``choices`` (names), and
+    ``cli_help``, the help of its ``softsense experiment`` flag when it is not ``doc`` (may
+    use argparse's ``%(default)s``)."""
+    meta = {"doc": doc, "bounds": bounds, "choices": choices, "help": cli_help}
+    return field(default=default, metadata=meta)
+
+
+def _ints(lo: int) -> Range:
+    return Range(int, lo)
+
+
+def _floats(lo: float, what: str, *, lo_open: bool = False) -> Range:
+    return Range(float, lo, lo_open=lo_open, what=what)
 
 
 @dataclass
+class RunSettings:
+    """The training settings every run of a grid shares (`GridConfig.run`): every field of
+    `RunConfig` but a run's identity. The fields' docs are their `setting` lines
+    (``fields(RunSettings)[i].metadata["doc"]``, listed below); the measured reasons behind
+    the defaults:
+
+    - ``epochs`` counts the learned method's fine-tuning epochs once its placement is fixed
+      (Algorithm 1's phase 2), not its total. Every fixed placement (all other methods)
+      trains `RunConfig.fixed_epochs` = warmup + max_sparsify + epochs, the most a learned
+      run can train in all, so no baseline's network trains less than Algorithm 1's.
+    - warmup_epochs, max_sparsify_epochs, w_s, w_s_growth, logit_lr, estimator: Algorithm 1
+      (see `softsense.placement.CoLearningConfig`). The defaults were chosen by an ablation
+      on elephant2d, tau = budget = 5 (docs/results.md): with the paper's estimator every
+      theta fell together and no selection emerged; the straight-through estimator with w_s
+      growing 2 % per epoch separates the sensors and ends by the paper's stopping rule.
+    - rounding, greedy_pool: how Algorithm 1 completes a rounding with fewer than tau
+      sensors; ``greedy`` scores candidates by the phase-1 network's error (tactile: loss)
+      on up to 512 frames or 64 grasps of the training split. Greedy is the default: on arm2d
+      and elephant2d at tau = 5 (3 seeds) it lowered the learned test error from 0.151 to
+      0.119 and from 0.408 to 0.366 against ``theta`` (docs/results.md).
+    - frame_stride: a learned tactile run's phase 1 passes every frame of every grasp
+      through the per-point MLP for all N candidates, so its cost falls by this factor.
+    - reading_scale, with statistics of the training split: ``"channel"`` -- each channel
+      (strain or strain rate along each axis) by its mean and std over every candidate, so a
+      sensor where the body deforms more reads larger values; ``"sensor"`` -- each
+      candidate's channels by that candidate's own mean and std over the training grasps and
+      frames, as when every physical sensor is calibrated on its own (tactile tasks only;
+      their default). Measured at tau = 5 on the paper grasp profile (docs/results.md):
+      shape error, learned 0.061 -> 0.036, random 0.222 -> 0.189, the hand-made placement on
+      the fingers' inner faces 0.053 -> 0.083 (worse); stiffness MSE, learned 0.048 ->
+      0.023, random 0.076 -> 0.056. Algorithm 1 still picks sensors on or near the outer
+      faces, so the gain is in how well the network reads them. The statistics are those of
+      the frames the network reads (after ``frame_stride``). The placement strategies (QR,
+      variance) still see the per-channel readings, where the sensors' sizes differ.
+    - noise: training minibatches get fresh noise every step; the validation and test noise
+      is drawn once per run (seeded), so every epoch is scored on the same readings.
+    """
+
+    epochs: int | None = setting(
+        None,
+        "fine-tuning epochs of the learned method once its placement is fixed (Algorithm 1's "
+        "phase 2, not its total); a fixed placement trains warmup + max_sparsify + epochs",
+        bounds=_ints(0),
+        cli_help="fine-tuning epochs once the learned placement is fixed (task default); every "
+        "fixed placement trains warmup + max-sparsify + this many, a learned run's most",
+    )
+    warmup_epochs: int = setting(
+        10,
+        "Algorithm 1's phase 0: epochs in which only the task network trains, all sensors on",
+        bounds=_ints(0),
+    )
+    max_sparsify_epochs: int | None = setting(
+        None,
+        "Algorithm 1's phase 1 gives up after this many epochs (then rounds anyway)",
+        bounds=_ints(0),
+        cli_help="(task default)",
+    )
+    w_s: float | None = setting(
+        None,
+        "weight of the sparsifying loss",
+        bounds=_floats(0.0, "sparsity weight"),
+        cli_help="sparsity weight w_s (task default)",
+    )
+    w_s_growth: float = setting(
+        1.02,
+        "w_s is multiplied by this after every phase-1 epoch (1: the paper's constant weight)",
+        bounds=_floats(0.0, "growth factor of w_s per epoch", lo_open=True),
+    )
+    logit_lr: float = setting(
+        0.01,
+        "Adam learning rate of the selection logits W",
+        bounds=_floats(0.0, "learning rate of the selection logits", lo_open=True),
+    )
+    estimator: str = setting(
+        "straight_through",
+        "gradient estimator of the sensor selection layer (`softsense.models.ESTIMATORS`)",
+        cli_help="paper, straight_through, concrete",
+    )
+    init_theta: float = setting(
+        0.95,
+        "every candidate's selection probability at the start (sigmoid of the initial logits W)",
+        bounds=Range(float, 0.0, lo_open=True, hi=1.0, hi_open=True),
+    )
+    batch_size: int | None = setting(
+        None,
+        "frames (proprioception) or grasps (tactile) per minibatch",
+        bounds=_ints(1),
+    )
+    lr: float | None = setting(
+        None,
+        "Adam learning rate of the networks (paper: 1e-3)",
+        bounds=_floats(0.0, "learning rate", lo_open=True),
+    )
+    w_r: float = setting(
+        1e-4,
+        "weight of the VAE's KL term (paper: 1e-4)",
+        bounds=_floats(0.0, "weight of the KL term"),
+    )
+    latent: int = setting(8, "VAE latent size (paper: 8)", bounds=_ints(1))
+    split_seed: int = setting(
+        0,
+        "seed of the split of trajectories into train/val/test (70/15/15), the same for every "
+        "seed and method (a paired design)",
+        bounds=_ints(0),
+    )
+    noise: float = setting(
+        0.0,
+        "std of Gaussian read noise on every strain and strain-rate reading, a fraction of the "
+        "channel's std (of each sensor's own with reading_scale 'sensor'; paper Table IV: 0.01)",
+        bounds=_floats(0.0, "a fraction of the channel std"),
+        cli_help="Gaussian read noise, fraction of each channel's std (paper Table IV: 0.01)",
+    )
+    rounding: str = setting(
+        "greedy",
+        "how Algorithm 1 completes a rounding with fewer than tau sensors: greedy or theta",
+        choices=ROUNDINGS,
+        cli_help="how Algorithm 1 completes a rounding with fewer than tau sensors: greedy "
+        "(each added sensor is the one the phase-1 network reads best, scored on training "
+        "data) or theta (the most probable); default: %(default)s",
+    )
+    greedy_pool: int = setting(
+        0,
+        "greedy rounding chooses among this many most probable unselected candidates (0: all)",
+        bounds=_ints(0),
+    )
+    frame_stride: int = setting(
+        1,
+        "tactile tasks only: the LSTM reads every k-th recorded frame of a grasp (1: all, the "
+        "paper)",
+        bounds=_ints(1),
+        cli_help="tactile tasks: the LSTM reads every k-th frame of a grasp, the last included "
+        "(default %(default)s: all; a learned run's phase 1 costs k times less)",
+    )
+    reading_scale: str | None = setting(
+        None,
+        "how the readings the network reads are standardised: per channel over all sensors, "
+        "or each sensor on its own (tactile only)",
+        choices=READING_SCALES,
+        cli_help="standardise the readings per channel over all sensors, or each sensor on its "
+        "own (task default: channel for proprioception, sensor for the tactile tasks; "
+        "sensor is tactile-only)",
+    )
+
+
+#: The `RunSettings` field names, in order (the settings a grid shares).
+RUN_SETTINGS = tuple(f.name for f in fields(RunSettings))
+
+
+def _with_run_settings(cls: type) -> type:
+    """Append every `RunSettings` field (name, type, default, metadata) to ``cls``'s own
+    fields, in order, before `dataclass` makes them: a `RunConfig` is its identity followed by
+    the shared settings, with the defaults written once (in `RunSettings`), and its
+    ``config.json`` keeps the order of the fields."""
+    for f in fields(RunSettings):
+        cls.__annotations__[f.name] = f.type
+        setattr(cls, f.name, field(default=f.default, metadata=f.metadata))
+    return cls
+
+
+@dataclass
+@_with_run_settings
 class RunConfig:
-    """One training run: a task on a dataset, a placement method, a budget and a seed.
+    """One training run: a task on a dataset, a placement method, a budget and a seed, then
+    every field of `RunSettings` (same names, defaults and docs; None = the task's default,
+    `LearningTask.defaults`, filled in here).
 
     Attributes:
         robot: library robot name (the dataset's robot; gripper2d for the tactile tasks).
@@ -45,81 +289,17 @@ class RunConfig:
         task: a registered task (`tasks.TASKS`: ``proprioception``, ``grasp-shape``,
             ``grasp-stiffness``); it also says which settings apply (`LearningTask.check`).
         manual: placement JSON file for ``method = "manual"``.
-        epochs, max_sparsify_epochs, w_s, batch_size, lr, reading_scale: None = the task's
-            default (`LearningTask.defaults`).
-        epochs: the learned method's fine-tuning epochs after its placement is fixed
-            (Algorithm 1's phase 2). Every fixed placement (all other methods) trains
-            `fixed_epochs` = warmup + max_sparsify + epochs, the most a learned run can train
-            in all, so no baseline's network trains less than Algorithm 1's.
-        warmup_epochs, max_sparsify_epochs, w_s, w_s_growth, logit_lr, estimator:
-            Algorithm 1 (see `softsense.placement.CoLearningConfig`). The defaults were chosen
-            by an ablation on elephant2d, tau = 5 (docs/results.md): with the paper's
-            estimator every theta fell together and no selection emerged; the
-            straight-through estimator with w_s growing 2 % per epoch separates the sensors
-            and ends by the paper's stopping rule.
-        rounding, greedy_pool: how Algorithm 1 completes a rounding with fewer than tau
-            sensors (`softsense.placement.CoLearningConfig`); ``greedy`` scores candidates by
-            the phase-1 network's error (tactile: loss) on up to 512 frames or 64 grasps of
-            the training split. Greedy is the default: on arm2d and elephant2d at tau = 5
-            (3 seeds) it lowered the learned test error from 0.151 to 0.119 and from 0.408 to
-            0.366 against ``theta`` (docs/results.md).
-        frame_stride: tactile tasks only: the LSTM reads every ``frame_stride``-th recorded
-            frame of a grasp (1: all of them, the paper). A learned tactile run's phase 1
-            passes every frame of every grasp through the per-point MLP for all N candidates,
-            so its cost falls by this factor.
-        init_theta: every candidate's selection probability at the start (sigmoid of the
-            initial logits W).
-        batch_size: frames (proprioception) or grasps (tactile) per minibatch.
-        lr: Adam learning rate of the networks (paper: 1e-3).
-        w_r: weight of the VAE's KL term (paper: 1e-4).
-        latent: VAE latent size (paper: 8).
-        split_seed: seed of the split of trajectories into train/val/test (70/15/15).
-        reading_scale: how the readings the network reads are standardised, with statistics of
-            the training split: ``"channel"`` -- each channel (strain or strain rate along
-            each axis) by its mean and std over every candidate, so a sensor where the body
-            deforms more reads larger values; ``"sensor"`` -- each candidate's channels by
-            that candidate's own mean and std over the training grasps and frames, as when
-            every physical sensor is calibrated on its own (tactile tasks only; their
-            default). Measured at tau = 5 on the paper grasp profile (docs/results.md): shape
-            error, learned 0.061 -> 0.036, random 0.222 -> 0.189, the hand-made placement on
-            the fingers' inner faces 0.053 -> 0.083 (worse); stiffness MSE, learned 0.048 ->
-            0.023, random 0.076 -> 0.056. Algorithm 1 still picks sensors on or near the
-            outer faces, so the gain is in how well the network reads them. The statistics
-            are those of the frames the network reads (after ``frame_stride``). The
-            placement strategies (QR, variance) still see the per-channel readings, where
-            the sensors' sizes differ.
-        noise: standard deviation of Gaussian read noise added to every strain and strain-rate
-            reading, as a fraction of the channel's standard deviation (paper, Table IV:
-            0.01; with ``reading_scale = "sensor"``, of each sensor's own std). Training
-            minibatches get fresh noise every step; the validation and test noise is drawn
-            once per run (seeded), so every epoch is scored on the same readings.
+        epochs ... reading_scale: see `RunSettings` (``epochs`` counts fine-tuning epochs
+            after the placement is fixed; `fixed_epochs` is what a fixed placement trains).
     """
 
     robot: str
     method: str
-    budget: int
-    seed: int
+    budget: int = field(metadata={"bounds": _ints(1)})
+    seed: int = field(metadata={"bounds": _ints(0)})
     data: str
     task: str = DEFAULT_TASK
     manual: str | None = None
-    epochs: int | None = None
-    warmup_epochs: int = 10
-    max_sparsify_epochs: int | None = None
-    w_s: float | None = None
-    w_s_growth: float = 1.02
-    logit_lr: float = 0.01
-    estimator: str = "straight_through"
-    init_theta: float = 0.95
-    batch_size: int | None = None
-    lr: float | None = None
-    w_r: float = 1e-4
-    latent: int = 8
-    split_seed: int = 0
-    noise: float = 0.0
-    rounding: str = "greedy"
-    greedy_pool: int = 0
-    frame_stride: int = 1
-    reading_scale: str | None = None
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -132,8 +312,6 @@ class RunConfig:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
         if self.method == MANUAL and not self.manual:
             raise ValueError("method 'manual' needs a placement JSON file (manual=...)")
-        if not 0.0 < self.init_theta < 1.0:
-            raise ValueError(f"init_theta must lie in (0, 1), got {self.init_theta}")
         _check_numbers(self)
         _check_choices(self)
         if self.method == LEARNED and self.epochs < 1:
@@ -169,6 +347,10 @@ class RunConfig:
         tactile runs."""
         return TASKS[self.task].problem(self.robot)
 
+    def settings(self) -> RunSettings:
+        """The run's `RunSettings` (task defaults filled in)."""
+        return RunSettings(**{name: getattr(self, name) for name in RUN_SETTINGS})
+
 
 @dataclass
 class GridConfig:
@@ -176,8 +358,10 @@ class GridConfig:
     problem and seed). The ``proprioception`` task runs on every robot of ``robots``; the
     tactile tasks (``grasp-shape``, ``grasp-stiffness``) on gripper2d. ``profile`` picks the
     dataset profile; datasets live in ``data_dir`` (default ``OUT/data``) and are generated
-    there when missing. ``run`` holds the training settings shared by every run (fields of
-    `RunConfig`; None values take the task's defaults)."""
+    there when missing. ``run`` holds the training settings shared by every run (a
+    `RunSettings`; None values take the task's defaults). A plain dict of `RunSettings`
+    fields (a Python caller, an old ``grid.json``) is converted; a dict with unknown keys
+    is kept as given, and `validate_grid` (the first step of `run_grid`) refuses it."""
 
     robots: list[str]
     budgets: list[int]
@@ -187,55 +371,39 @@ class GridConfig:
     out: str = "experiment"
     data_dir: str | None = None
     manual_dir: str | None = None
-    run: dict = field(default_factory=dict)
+    run: RunSettings = field(default_factory=RunSettings)
     tasks: list[str] = field(default_factory=lambda: [DEFAULT_TASK])
+
+    def __post_init__(self) -> None:
+        if isinstance(self.run, dict) and set(self.run) <= set(RUN_SETTINGS):
+            self.run = RunSettings(**self.run)
+
+
+def run_settings(run: RunSettings | dict) -> RunSettings:
+    """``run`` as a `RunSettings`; ValueError (one line) for a dict with keys that are not
+    `RunSettings` fields, or for anything else. Values are checked by `RunConfig`."""
+    if isinstance(run, RunSettings):
+        return run
+    if not isinstance(run, dict):
+        raise ValueError(f"run must be a RunSettings (or a dict of its fields), got {run!r}")
+    unknown = [k for k in run if k not in RUN_SETTINGS]
+    if unknown:
+        raise ValueError(f"unknown run settings {unknown}; choose from {', '.join(RUN_SETTINGS)}")
+    return RunSettings(**run)
 
 
 # ----------------------------------------------------------------------------- validation
 
-#: Integer fields of `RunConfig` and their least allowed value.
-_INT_MIN = {
-    "budget": 1,
-    "seed": 0,
-    "epochs": 0,
-    "warmup_epochs": 0,
-    "max_sparsify_epochs": 0,
-    "batch_size": 1,
-    "latent": 1,
-    "split_seed": 0,
-    "greedy_pool": 0,
-    "frame_stride": 1,
-}
-#: Float fields of `RunConfig`: (least value, whether the least value itself is allowed, what).
-_FLOAT_MIN = {
-    "w_s": (0.0, True, "sparsity weight"),
-    "w_s_growth": (0.0, False, "growth factor of w_s per epoch"),
-    "logit_lr": (0.0, False, "learning rate of the selection logits"),
-    "lr": (0.0, False, "learning rate"),
-    "w_r": (0.0, True, "weight of the KL term"),
-    "noise": (0.0, True, "a fraction of the channel std"),
-}
-#: `RunConfig` fields a grid sets per run (not through `GridConfig.run`).
-_PER_RUN = ("robot", "method", "budget", "seed", "data", "task", "manual")
-
-
-def _is_int(x: object) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
-
 
 def _check_numbers(cfg: RunConfig) -> None:
-    """ValueError naming the first `RunConfig` number out of range (or not a number)."""
-    for name, least in _INT_MIN.items():
+    """ValueError naming the first `RunConfig` number out of its `Range` (or not a number):
+    bounded intervals (init_theta) first, then integers, then floats, each in field order."""
+    ranged = [(f.name, f.metadata["bounds"]) for f in fields(cfg) if f.metadata.get("bounds")]
+    order = sorted(ranged, key=lambda nb: (nb[1].hi is None, nb[1].kind is not int))
+    for name, bounds in order:
         value = getattr(cfg, name)
-        if not _is_int(value) or value < least:
-            raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
-    for name, (least, inclusive, what) in _FLOAT_MIN.items():
-        value = getattr(cfg, name)
-        number = isinstance(value, (int, float)) and not isinstance(value, bool)
-        ok = number and math.isfinite(value) and (value >= least if inclusive else value > least)
-        if not ok:
-            bound = f">= {least:g}" if inclusive else f"> {least:g}"
-            raise ValueError(f"{name} must be {bound} and finite ({what}), got {value!r}")
+        if not bounds.admits(value):
+            raise ValueError(bounds.message(name, value))
 
 
 def _check_choices(cfg: RunConfig) -> None:
@@ -298,8 +466,8 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
 
     Checks: tasks, methods and (for proprioception) robots are known names; budgets are
     integers >= 1 and at most the profile's candidates; seeds >= 1; the profile exists for
-    every task; ``workers`` >= 1 when given; ``run`` holds only `RunConfig` fields a grid may
-    share, each valid for every task and method of the grid (epochs, estimator, rounding,
+    every task; ``workers`` >= 1 when given; ``run`` is a `RunSettings` (or a dict of only its
+    fields), each valid for every task and method of the grid (epochs, estimator, rounding,
     noise, frame_stride, ...; see `RunConfig`); ``manual`` has its placement files; ``out``
     and ``data_dir`` are folders that can be written (see `check_output_folder`).
     """
@@ -332,12 +500,7 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
                 f"budgets {too_many} exceed the {candidates} candidate sensors of the "
                 f"{grid.profile!r} {task} profile; choose budgets from 1 to {candidates}"
             )
-    if not isinstance(grid.run, dict):
-        raise ValueError(f"run must be a dict of RunConfig settings, got {grid.run!r}")
-    shared = [f.name for f in fields(RunConfig) if f.name not in _PER_RUN]
-    unknown = [k for k in grid.run if k not in shared]
-    if unknown:
-        raise ValueError(f"unknown run settings {unknown}; choose from {', '.join(shared)}")
+    shared = asdict(run_settings(grid.run))
     for task in tasks:
         robot = TASKS[task].robot or grid.robots[0]
         for method in methods:
@@ -349,7 +512,7 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
                 data="",
                 task=task,
                 manual="manual.json" if method == MANUAL else None,
-                **TASKS[task].settings(grid.run),
+                **TASKS[task].settings(shared),
             )
     if MANUAL in methods:
         _check_manual(grid, tasks)

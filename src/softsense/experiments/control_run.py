@@ -1,12 +1,12 @@
-"""``softsense control ROBOT --sensors TAU``: the whole closed-loop experiment of Section VI.
+"""``softsense control ROBOT --budget TAU``: the whole closed-loop experiment of Section VI.
 
 An application, so it lives with the experiments: it generates data, trains an observer
 (`train_run`) and draws pictures; `softsense.control` holds only the controllers and their
 optimisation.
 
 1. the robot's motion dataset (``quick`` profile by default; generated or reused);
-2. a proprioception run with the learned placement of ``TAU`` sensors (`train_run`; reused if
-   finished) -- its frozen encoder is the observer;
+2. a proprioception run with the learned placement of ``TAU`` sensors (``budget``;
+   `train_run`; reused if finished) -- its frozen encoder is the observer;
 3. three controllers optimised for the distance walked in ``seconds`` with the same number of
    gradient iterations (the closed-loop ones backpropagate through at most ``truncate``
    control intervals, see `optimise_closed_loop`): the open-loop sinusoid controller; the
@@ -37,10 +37,13 @@ from .export import load_observer
 from .layout import is_done
 from .train import train_run
 
+#: tau of ``softsense control`` (``--budget``) and of `run_control`.
+DEFAULT_BUDGET = 20
+
 
 def run_control(
     robot_name: str = "biped2d",
-    sensors: int = 20,
+    budget: int = DEFAULT_BUDGET,
     out: str | Path = "control-output",
     seconds: float = 0.5,
     iterations: int = 30,
@@ -54,8 +57,17 @@ def run_control(
     truncate: int | None = 4,
     imitation_noise: float = 0.2,
     hold: str = "line",
+    sensors: int | None = None,
 ) -> dict:
-    """Run the experiment into ``out``; returns the summary written to ``control.json``."""
+    """Run the experiment into ``out``; returns the summary written to ``control.json``.
+
+    ``budget``: tau, the number of sensors the observer reads (``sensors`` is its old name,
+    still accepted; ``control.json`` keeps the key ``"sensors"``).
+    """
+    if sensors is not None:
+        if budget not in (DEFAULT_BUDGET, sensors):
+            raise ValueError(f"budget={budget} and sensors={sensors} differ; pass budget only")
+        budget = sensors
     from tqdm import tqdm
 
     robot = make_robot(robot_name)
@@ -68,7 +80,7 @@ def run_control(
     data = data or str(out / "data" / f"{robot_name}-motion-{profile}.zarr")
     generate("motion", data, profile=profile, robot=robot_name, workers=workers, progress=progress)
     run_dir = out / "observer"
-    cfg = RunConfig(robot=robot_name, method="learned", budget=sensors, seed=seed, data=data)
+    cfg = RunConfig(robot=robot_name, method="learned", budget=budget, seed=seed, data=data)
     if not is_done(run_dir):
         # As in a grid: an unreadable checkpoint is set aside (with a warning) and retrained.
         train_run(cfg, run_dir, progress=progress, bad_checkpoint="retrain")
@@ -108,7 +120,7 @@ def run_control(
         results[name] = (res, time.perf_counter() - t0 + (0 if blind else imitation_s))
     summary = {
         "robot": robot_name,
-        "sensors": sensors,
+        "sensors": budget,
         "sensor_particles": particles.tolist(),
         "simulated_s": steps * model.dt,
         "control_interval_s": interval * model.dt,

@@ -16,12 +16,9 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from tqdm import tqdm
-
-from ..data.store import settings_differences
 from ..parallel import pool_results, ray_results
 from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
-from .config import GridConfig, RunConfig, validate_grid
+from .config import GridConfig, RunConfig, run_settings, validate_grid
 from .layout import is_done, read_json, run_dir, write_json
 from .tasks import TASKS, LearningTask
 
@@ -57,7 +54,7 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
     runs = []
     order = sorted(grid.methods, key=lambda m: m != LEARNED)
     for task, robot, problem in _problems(grid):
-        settings = task.settings(grid.run)
+        settings = task.settings(asdict(run_settings(grid.run)))
         candidates = task.candidates(grid.profile)
         data = str(dataset_path(grid, task, problem))
         for method in order:
@@ -129,6 +126,8 @@ def stale_reason(cfg: RunConfig, folder: Path) -> str | None:
     its stored settings differ (named leaf by leaf), or it is a fixed placement that trained
     another number of epochs than `RunConfig.fixed_epochs` (a folder written before that
     rule, when fixed placements trained only ``epochs``)."""
+    from ..data.store import settings_differences  # data (Zarr, robots) only when needed
+
     try:
         stored = read_json(folder / "config.json")
         trained = read_json(folder / "metrics.json").get("epochs")
@@ -173,6 +172,8 @@ def run_grid(
     ``progress``: bars on stderr (quiet when it is not a terminal): the datasets', the
     grid's (runs done, and what is training) and, when runs train in this process (one
     worker), each run's (phase, epochs)."""
+    from tqdm import tqdm
+
     validate_grid(grid, workers)
     out = Path(grid.out)
     try:

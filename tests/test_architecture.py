@@ -31,8 +31,9 @@ LAYERS = {
     "robots": 2,
     "sim": 1,
 }
-#: Importable from any layer: the process-pool helpers (a module importing nothing of softsense).
-UTILITIES = {"parallel"}
+#: Importable from any layer: the process-pool helpers and the lazy-export helper (modules
+#: importing nothing of softsense).
+UTILITIES = {"parallel", "lazy"}
 #: The package root: ``softsense`` itself and ``from .. import __version__``.
 ROOT_NAMES = {"", "__version__"}
 

@@ -383,7 +383,7 @@ def test_experiment_cli_refuses_an_out_inside_a_data_store(motion_store, tmp_pat
 
 
 def test_a_good_grid_and_its_runs_validate(tmp_path):
-    from softsense.experiments.config import validate_grid
+    from softsense.experiments.validation import validate_grid
 
     grid = _grid(tmp_path / "exp", methods=["learned", "random", "full"], budgets=[3, 32])
     validate_grid(grid, workers=2)

@@ -21,9 +21,9 @@ from softsense.experiments.config import (
     RUN_SETTINGS,
     RunSettings,
     run_settings,
-    validate_grid,
 )
 from softsense.experiments.tasks import TASKS
+from softsense.experiments.validation import validate_grid
 
 IDENTITY = ("robot", "method", "budget", "seed", "data", "task", "manual")
 # The RunConfig fields after the identity, in the order config.json has always had them.

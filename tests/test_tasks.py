@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from softsense.experiments import GridConfig, RunConfig, plan_runs
-from softsense.experiments.config import validate_grid
 from softsense.experiments.tasks import (
     DEFAULT_TASK,
     TASKS,
@@ -25,6 +24,7 @@ from softsense.experiments.tasks import (
     make_task,
     task_of_problem,
 )
+from softsense.experiments.validation import validate_grid
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "softsense"
 

@@ -33,9 +33,9 @@ import torch
 from ..models import ProprioceptionVAE, drawing_from, seeded
 from ..models.observer import OUTPUTS, DeployedObserver
 from ..placement import Placement
-from .config import check_output_folder
 from .layout import is_done, load_problem, read_json, write_json
 from .tasks import DEFAULT_TASK, TASKS
+from .validation import check_output_folder
 
 __all__ = [
     "EXPORTERS",
@@ -212,29 +212,28 @@ def _torch_export(observer: DeployedObserver, example: torch.Tensor, path: Path,
         with warnings.catch_warnings():
             # Deprecation chatter of torch internals, and the legacy exporter's notice.
             warnings.simplefilter("ignore")
+            # The two exporters take the same model, input and names; they differ in how
+            # the batch axis is declared (and the legacy one needs an opset).
             if how == "dynamo":
-                torch.onnx.export(
-                    observer,
-                    (example,),
-                    str(path),
-                    input_names=["readings"],
-                    output_names=names,
-                    dynamo=True,
-                    dynamic_shapes=({0: torch.export.Dim("batch", min=1)},),
-                    external_data=False,  # one self-contained file
-                    verbose=False,
-                )
+                options = {
+                    "dynamic_shapes": ({0: torch.export.Dim("batch", min=1)},),
+                    "external_data": False,  # one self-contained file
+                    "verbose": False,
+                }
             else:
-                torch.onnx.export(
-                    observer,
-                    (example,),
-                    str(path),
-                    input_names=["readings"],
-                    output_names=names,
-                    dynamo=False,
-                    dynamic_axes={n: {0: "batch"} for n in ["readings", *names]},
-                    opset_version=17,
-                )
+                options = {
+                    "dynamic_axes": {n: {0: "batch"} for n in ["readings", *names]},
+                    "opset_version": 17,
+                }
+            torch.onnx.export(
+                observer,
+                (example,),
+                str(path),
+                input_names=["readings"],
+                output_names=names,
+                dynamo=how == "dynamo",
+                **options,
+            )
     finally:
         registration.setLevel(level)
 

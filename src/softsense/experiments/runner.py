@@ -3,7 +3,7 @@ in a local process pool or on Ray. A run's folder is written by the worker that 
 finished runs (``done`` file) are skipped, unfinished ones resume from their checkpoint, so an
 interrupted grid continues where it stopped when the same command is run again.
 
-Every setting is checked (`config.validate_grid`) before a file is written or data is
+Every setting is checked (`validation.validate_grid`) before a file is written or data is
 generated. A run whose checkpoint cannot be read (truncated, refused, of another network) is
 named in a warning line, its checkpoint kept aside as ``checkpoint.pt.corrupt-<n>``, and it
 trains from scratch while the grid goes on (`train.train_run` with
@@ -18,9 +18,10 @@ from pathlib import Path
 
 from ..parallel import pool_results, ray_results
 from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
-from .config import GridConfig, RunConfig, run_settings, validate_grid
+from .config import GridConfig, RunConfig, run_settings
 from .layout import is_done, read_json, run_dir, write_json
 from .tasks import TASKS, LearningTask
+from .validation import validate_grid
 
 
 def dataset_path(grid: GridConfig, task: LearningTask, problem: str) -> Path:
@@ -103,7 +104,7 @@ def ensure_datasets(grid: GridConfig, workers: int | None, ray: str | None, prog
             profile=grid.profile,
             robot=task.dataset_robot(robot),
             workers=workers,
-            progress=progress,
+            progress=None if progress else False,  # None: a bar only on a terminal
             ray=ray,
         )
 

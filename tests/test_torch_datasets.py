@@ -89,3 +89,22 @@ def test_training_refuses_an_item_that_fails_its_checksum(stores, tmp_path):
         g["readings"][1] = np.asarray(g["readings"][1]) + 1.0  # data no longer matching its sum
         with pytest.raises(DatasetError, match=r"1 items fail their checksum \(first: 1 "):
             cls(str(path), "train")
+
+
+def test_training_names_an_unreadable_item(stores, tmp_path):
+    """A truncated chunk (a kill inside a write, a damaged disk) is named as unreadable."""
+    import shutil
+
+    from softsense.data import DatasetError
+
+    from .test_store_hardening import _chunk
+
+    _, grasp = stores
+    path = tmp_path / "grasp"
+    shutil.copytree(grasp, path)
+    chunk = _chunk(path, "label", 2)
+    chunk.write_bytes(chunk.read_bytes()[:3])
+    with pytest.raises(
+        DatasetError, match=r"1 items fail their checksum \(first: 2 \(unreadable\)"
+    ):
+        SequenceDataset(str(path), "train")

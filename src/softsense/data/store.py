@@ -443,6 +443,37 @@ class DatasetStore:
         """The whole field as a NumPy array (all items)."""
         return np.asarray(self.array(name)[:])
 
+    def load_verified(self) -> dict[str, np.ndarray]:
+        """Every field as a whole NumPy array (all items), each item checked against its
+        checksum on the arrays just read, so a reader (training) reads the store once and
+        never uses an item that no longer matches (a flipped byte, a truncated chunk).
+
+        Raises:
+            DatasetError: naming the failing items (first five, with what is wrong) and
+                sending the user to `generate`, which regenerates them.
+        """
+        names = list(self.fields)
+        try:
+            arrays = {n: self.load(n) for n in names}
+            sums = self.load("checksum")
+        except DatasetError:
+            raise
+        except Exception:  # an unreadable chunk: find which items, one by one
+            bad = [(i, p) for i in range(self.items) if (p := self.item_problem(i)) is not None]
+        else:
+            bad = [
+                (i, "checksum mismatch")
+                for i in range(self.items)
+                if item_checksum({n: a[i] for n, a in arrays.items()}, names) != int(sums[i])
+            ]
+        if bad:
+            first = ", ".join(f"{i} ({p})" for i, p in bad[:5])
+            raise DatasetError(
+                f"{self.path}: {len(bad)} items fail their checksum (first: {first}); rerun the "
+                "same `softsense data generate` command to regenerate them"
+            )
+        return arrays
+
 
 def open_dataset(path: str | Path) -> DatasetStore:
     """Open an existing store read-only.

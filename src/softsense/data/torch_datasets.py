@@ -85,15 +85,6 @@ def _split_items(store, split: str, splits: dict[str, np.ndarray] | None, seed: 
             f"{store.path}: {int((~done).sum())} items are not generated yet; "
             "finish the generate command first"
         )
-    # Training must never read an item that no longer matches its checksum (a flipped byte, a
-    # truncated chunk): `generate` repairs such items, so send the user there.
-    bad = [(i, p) for i in range(store.items) if (p := store.item_problem(i)) is not None]
-    if bad:
-        first = ", ".join(f"{i} ({p})" for i, p in bad[:5])
-        raise DatasetError(
-            f"{store.path}: {len(bad)} items fail their checksum (first: {first}); rerun the "
-            "same `softsense data generate` command to regenerate them"
-        )
     splits = splits or split_by_trajectory(store.items, seed=seed)
     return splits, splits[split]
 
@@ -112,11 +103,14 @@ class FrameDataset(Dataset):
         if store.kind != "motion":
             raise DatasetError(f"{path} is a {store.kind} dataset; FrameDataset needs motion")
         self.splits, items = _split_items(store, split, splits, seed)
-        readings = store.load("readings")
+        # Read once, each item checked against its checksum (training never uses a corrupt
+        # item: `generate` repairs it).
+        fields = store.load_verified()
+        readings = fields["readings"]
         targets = np.concatenate(
             [
-                store.load("target_x") - store.load("com")[:, :, None, :],
-                store.load("target_v") - store.load("com_v")[:, :, None, :],
+                fields["target_x"] - fields["com"][:, :, None, :],
+                fields["target_v"] - fields["com_v"][:, :, None, :],
             ],
             axis=-1,
         )
@@ -153,9 +147,10 @@ class SequenceDataset(Dataset):
         if store.kind not in GRASP_KINDS:
             raise DatasetError(f"{path} is a {store.kind} dataset; SequenceDataset needs grasp")
         self.splits, items = _split_items(store, split, splits, seed)
-        readings = store.load("readings")
+        fields = store.load_verified()  # read once, every item checked (see FrameDataset)
+        readings = fields["readings"]
         self.reading_norm = Normalizer.fit(readings[self.splits["train"]])
-        labels = store.load("label")[items]
+        labels = fields["label"][items]
         self.items = items
         self.readings = torch.from_numpy(self.reading_norm(readings[items]))
         self.labels = (

@@ -31,9 +31,9 @@ LAYERS = {
     "robots": 2,
     "sim": 1,
 }
-#: Importable from any layer: the process-pool helpers and the lazy-export helper (modules
+#: Importable from any layer: the process-pool, lazy-export and one-line-message helpers (modules
 #: importing nothing of softsense).
-UTILITIES = {"parallel", "lazy"}
+UTILITIES = {"parallel", "lazy", "text"}
 #: The package root: ``softsense`` itself and ``from .. import __version__``.
 ROOT_NAMES = {"", "__version__"}
 

@@ -37,6 +37,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from ..text import one_line
+
 SCHEMA_VERSION = 1
 #: Group attributes every finished store holds.
 REQUIRED_ATTRIBUTES = ("schema", "items", "settings", "fields", "meta")
@@ -77,10 +79,6 @@ def item_checksum(arrays: Mapping[str, np.ndarray], names) -> int:
 
 def _canonical(obj) -> str:
     return json.dumps(obj, sort_keys=True, default=str)
-
-
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split()) or type(e).__name__
 
 
 def settings_differences(want, have, prefix: str = "") -> list[str]:
@@ -191,7 +189,7 @@ class DatasetStore:
             self.meta = dict(attrs["meta"])
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise DatasetError(
-                f"{path}: not a softsense dataset (malformed attribute: {_one_line(e)})"
+                f"{path}: not a softsense dataset (malformed attribute: {one_line(e)})"
             ) from None
 
     # -- creation / resumption ------------------------------------------------------------
@@ -232,7 +230,7 @@ class DatasetStore:
             existing = None
         except Exception as e:  # unreadable metadata: refuse rather than overwrite
             raise DatasetError(
-                f"{path} exists but is not a readable Zarr store ({_one_line(e)}); "
+                f"{path} exists but is not a readable Zarr store ({one_line(e)}); "
                 "it was not changed: delete it or choose another --out"
             ) from None
         if existing is None:
@@ -282,7 +280,7 @@ class DatasetStore:
         except Exception as e:
             raise DatasetError(
                 f"{path} holds a Zarr group without complete softsense attributes and an "
-                f"unreadable member ({_one_line(e)}); it was not changed: delete it or choose "
+                f"unreadable member ({one_line(e)}); it was not changed: delete it or choose "
                 "another --out"
             ) from None
         foreign = sorted(set(children) - names)
@@ -315,7 +313,7 @@ class DatasetStore:
         except KeyError:
             return None, f"array {name!r} is missing"
         except Exception as e:
-            return None, f"array {name!r} has unreadable metadata ({_one_line(e)})"
+            return None, f"array {name!r} has unreadable metadata ({one_line(e)})"
         if not isinstance(node, zarr.Array):
             return None, f"{name!r} is not an array"
         return node, None
@@ -487,5 +485,5 @@ def open_dataset(path: str | Path) -> DatasetStore:
     try:
         g = zarr.open_group(path, mode="r")
     except Exception as e:
-        raise DatasetError(f"{path}: not a readable Zarr store ({_one_line(e)})") from None
+        raise DatasetError(f"{path}: not a readable Zarr store ({one_line(e)})") from None
     return DatasetStore(g, path)

@@ -33,6 +33,7 @@ import torch
 from ..models import ProprioceptionVAE, drawing_from, seeded
 from ..models.observer import OUTPUTS, DeployedObserver
 from ..placement import Placement
+from ..text import one_line
 from .layout import is_done, load_problem, read_json, write_json
 from .tasks import DEFAULT_TASK, TASKS
 from .validation import check_output_folder
@@ -150,8 +151,9 @@ def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) ->
     try:
         model.load_state_dict(state)
     except RuntimeError as e:
-        detail = " ".join(str(e).split())  # PyTorch's message runs over several lines
-        raise RunFolderError(f"{run / 'model.pt'} does not match model.json: {detail}") from None
+        raise RunFolderError(
+            f"{run / 'model.pt'} does not match model.json: {one_line(e)}"
+        ) from None
     placement = _read(run / "placement.json", Placement.load)
     n = model.select.logits.numel()
     placement.validate(n)

@@ -51,6 +51,7 @@ from ..placement.baselines import PlacementData
 from ..placement.learned import CoLearningConfig
 from ..placement.methods import FixedPlacement, PlacementMethod, make_method
 from ..placement.placement import Placement
+from ..text import one_line
 from .config import RunConfig
 from .layout import load_problem, write_json
 from .tasks import TaskData, latent_traversal, make_task
@@ -150,7 +151,7 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
             learner.load_state_dict(_learner_state_from_checkpoint(state["learner"]))
             curves, elapsed, best = state["curves"], float(state["elapsed"]), state.get("best")
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
-            problem = f"does not fit this run ({type(err).__name__}: {_one_line(err)})"
+            problem = f"does not fit this run ({type(err).__name__}: {one_line(err, limit=300)})"
             _bad_checkpoint(ckpt, problem, bad_checkpoint)
             # from scratch: the half-loaded one is gone
             model, learner = _build(cfg, method, task, data, bar)
@@ -242,13 +243,6 @@ def _learner_state_for_checkpoint(state: dict) -> dict:
 def _learner_state_from_checkpoint(state: dict) -> dict:
     """The inverse of `_learner_state_for_checkpoint`: theta tensors back to numpy arrays."""
     return {**state, "thetas": [t.numpy() for t in state["thetas"]]}
-
-
-def _one_line(err: BaseException, limit: int = 300) -> str:
-    """An exception's message on one line (PyTorch's run over several), at most ``limit``
-    characters."""
-    text = " ".join(str(err).split()) or type(err).__name__
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _read_checkpoint(path: Path, bad_checkpoint: str) -> dict | None:

@@ -34,6 +34,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from ..placement.methods import METHODS
+
 ROBOT_NAMES = ("biped2d", "arm2d", "elephant2d", "gripper2d", "arm3d", "quadruped3d", "hexapod3d")
 """Library robot names (help texts; equal to ``softsense.robots.library.ROBOTS``)."""
 
@@ -43,8 +45,9 @@ DATA_KINDS = ("motion", "grasp-shape", "grasp-stiffness")
 VERBOSE_ENV = "SOFTSENSE_VERBOSE"
 """Shows Warp's own output when ``1`` (equal to ``softsense.sim.warp_config.VERBOSE_ENV``)."""
 
-METHOD_NAMES = ("learned", "random", "qr", "variance", "farthest_point", "manual", "full")
-"""Placement methods (help texts; equal to ``softsense.experiments.config.METHODS``)."""
+METHOD_NAMES = tuple(METHODS)
+"""Placement methods (help texts): the registry itself, which imports no torch or Warp (the
+parser imports it anyway, through the generated run-setting flags)."""
 
 
 def one_line(text: str) -> str:

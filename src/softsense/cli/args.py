@@ -19,10 +19,10 @@ and exit code 2:
   training flags from `softsense.experiments.config.RunSettings`): names, defaults, help,
   choices and checked ranges all come from the fields.
 
-The robot and method names below mirror ``softsense.robots.library.ROBOTS`` and
-``softsense.experiments.config.METHODS`` for help texts only, the dataset kinds
-``softsense.data.generate.KINDS`` (a test keeps each equal); the commands themselves validate
-robots and methods against the real lists.
+The robot names below mirror ``softsense.robots.library.ROBOTS`` for help texts only and the
+dataset kinds ``softsense.data.generate.KINDS`` (both need Warp to import; a test keeps each
+equal); the method names are the registry itself (``softsense.placement.methods``, no torch).
+The commands themselves validate robots and methods against the real lists.
 """
 
 from __future__ import annotations

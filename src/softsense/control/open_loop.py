@@ -3,7 +3,8 @@
 DiffTaichi-style controller: per actuator group g,
 ``a_g(t) = tanh(sum_k W[g, k] sin(2 pi f t + 2 pi k / K) + b[g])`` with K = `BASIS` sinusoid
 phases of the robot's frequency f; ``weights`` are (G, K + 1) (the last column is b). A `Task`
-is the loss on the final positions (walk towards +x, or reach a target point), and
+is the loss on the final positions -- one of `LEGGED_OBJECTIVES` (walk towards +x by default)
+or `ARM_OBJECTIVES` (reach a target point) -- and
 `loss_and_gradient` differentiates it through the simulator (`CheckpointedRollout`) to the
 weights. `BacktrackingAdam` (with `adam_moments` / `adam_step`) is the search; its state is
 exactly what the motion datasets store per item, so an interrupted optimisation is replayed to
@@ -22,13 +23,16 @@ from ..sim import as_actuation
 from ..sim.adjoint import CheckpointedRollout
 
 __all__ = [
+    "ARM_OBJECTIVES",
     "BASIS",
+    "LEGGED_OBJECTIVES",
     "BacktrackingAdam",
     "Task",
     "actuation_from",
     "adam_moments",
     "adam_step",
     "loss_and_gradient",
+    "objectives",
 ]
 
 #: K, the number of sinusoid phases of the open-loop controller.
@@ -43,21 +47,56 @@ def actuation_from(weights: np.ndarray, steps: int, dt: float, frequency: float)
     return np.tanh(basis @ weights.T), basis
 
 
+#: What a legged robot's controller can be optimised for (`Task` ``objective`` indexes this);
+#: every loss is a function of the centre of mass c (d,) at the end of the rollout, m:
+#: ``walk +x``: -c_x; ``walk -x``: +c_x; ``raise``: -c_y (height at the end: a hop or a
+#: stretch); ``stay``: squared horizontal distance of c from where it started (move in place).
+LEGGED_OBJECTIVES = ("walk +x", "walk -x", "raise", "stay")
+#: What an arm's controller can be optimised for: squared distance of the tip (top 5 % of
+#: particles) to a target drawn per restart. ``reach``: at 60 % of the arm's height, up to
+#: ~50 degrees to either side; ``reach low``: at 30-50 % of the height, 45-90 degrees to one
+#: side (a deep bend).
+ARM_OBJECTIVES = ("reach", "reach low")
+
+
+def objectives(robot) -> tuple[str, ...]:
+    """The objective names of ``robot``'s kind (arm or legged), in `Task` index order."""
+    return ARM_OBJECTIVES if robot.name in ARMS else LEGGED_OBJECTIVES
+
+
 class Task:
     """The optimisation objective on the final positions x (P, d), m: ``task(x)`` returns
-    (loss, dloss/dx). Legged robots: -(x of the centre of mass), i.e. walk towards +x. Arms:
-    squared distance of the tip (top 5% of particles) to a target drawn from ``restart_rng``
-    at 60% of the arm's height, up to ~50 degrees to either side."""
+    (loss, dloss/dx).
 
-    def __init__(self, robot, model, state, restart_rng):
+    ``objective`` indexes `objectives(robot)`; the default 0 is walking towards +x (legged:
+    -(x of the centre of mass)) or reaching a target (arms: squared distance of the tip, top
+    5% of particles, to a target drawn from ``restart_rng`` at 60% of the arm's height, up to
+    ~50 degrees to either side). Objective 0 draws from ``restart_rng`` exactly what it always
+    did, so the stores of the fixed-controller profiles are unchanged.
+    """
+
+    def __init__(self, robot, model, state, restart_rng, objective: int = 0):
+        names = objectives(robot)
+        if not 0 <= objective < len(names):
+            raise ValueError(
+                f"objective {objective} out of range for {robot.name}; "
+                f"choose 0..{len(names) - 1} ({', '.join(names)})"
+            )
+        self.objective = int(objective)
+        self.name = names[objective]
         self.mass = model.mass.numpy().astype(np.float64)
         x0 = state.x.numpy().astype(np.float64)
         self.arm = robot.name in ARMS
+        self.start = (self.mass / self.mass.sum()) @ x0  # centre of mass at rest (d,)
         if self.arm:
             self.tip = x0[:, 1] > np.quantile(x0[:, 1], 0.95)
-            reach = robot.extent[1] * 0.6
-            angle = restart_rng.uniform(-0.9, 0.9)  # a target to the side and below the top
             base = x0[robot.clamped].mean(axis=0)
+            if self.objective == 0:
+                reach = robot.extent[1] * 0.6
+                angle = restart_rng.uniform(-0.9, 0.9)  # a target to the side and below the top
+            else:  # reach low: lower down and further to one side
+                reach = robot.extent[1] * restart_rng.uniform(0.3, 0.5)
+                angle = restart_rng.choice([-1.0, 1.0]) * restart_rng.uniform(0.8, 1.6)
             target = base.copy()
             target[0] += reach * np.sin(angle)
             target[1] += reach * np.cos(angle)
@@ -74,8 +113,20 @@ class Task:
             grad[self.tip] = 2 * diff / self.tip.sum()
             return float(diff @ diff), grad
         w = self.mass / self.mass.sum()
-        grad[:, 0] = -w
-        return float(-(w @ x[:, 0])), grad
+        if self.name == "walk +x":
+            grad[:, 0] = -w
+            return float(-(w @ x[:, 0])), grad
+        if self.name == "walk -x":
+            grad[:, 0] = w
+            return float(w @ x[:, 0]), grad
+        if self.name == "raise":
+            grad[:, 1] = -w
+            return float(-(w @ x[:, 1])), grad
+        # stay: squared horizontal (all axes but the vertical axis 1) drift of the centre of mass
+        drift = w @ x - self.start
+        drift[1] = 0.0
+        grad[:] = 2 * w[:, None] * drift[None, :]
+        return float(drift @ drift), grad
 
 
 def loss_and_gradient(

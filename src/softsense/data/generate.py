@@ -17,7 +17,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import sys
 from concurrent.futures import FIRST_COMPLETED, wait
-from dataclasses import asdict
 
 import numpy as np
 from tqdm import tqdm
@@ -40,7 +39,7 @@ def _grasp_item(kind: str, profile: grasp.GraspProfile, params: dict):
 def generate(
     kind: str,
     out: str,
-    profile: str = "quick",
+    profile: str | motion.MotionProfile = "quick",
     seed: int = 0,
     workers: int | None = None,
     progress: bool | None = None,
@@ -52,6 +51,8 @@ def generate(
 
     Args:
         kind: ``motion``, ``grasp-shape`` or ``grasp-stiffness``.
+        profile: a profile name of the kind (`motion.PROFILES`, `grasp.PROFILES`), or for
+            ``motion`` a `motion.MotionProfile` itself (a custom size, e.g. in tests).
         workers: processes (default: one per CPU core); 1 runs in this process.
         progress: draw a progress bar on stderr: True, False, or None (default) to draw it
             only when stderr is a terminal.
@@ -127,7 +128,7 @@ def _recheck(store: DatasetStore) -> np.ndarray:
 def _generate_motion(
     out: str,
     robot_name: str | None,
-    profile: str,
+    profile: str | motion.MotionProfile,
     seed: int,
     workers: int | None,
     progress: bool | None,
@@ -136,14 +137,17 @@ def _generate_motion(
     if robot_name not in ROBOTS or robot_name == "gripper2d":
         choices = ", ".join(r for r in ROBOTS if r != "gripper2d")
         raise ValueError(f"motion datasets need --robot, one of {choices}; got {robot_name!r}")
-    if profile not in motion.PROFILES:
+    if isinstance(profile, motion.MotionProfile):
+        prof = profile
+    elif profile in motion.PROFILES:
+        prof = motion.PROFILES[profile]
+    else:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(motion.PROFILES)}")
-    prof = motion.PROFILES[profile]
     robot = make_robot(robot_name)
     settings = {
         "kind": "motion",
         "robot": robot_name,
-        "profile": asdict(prof),
+        "profile": motion.profile_settings(prof),
         "seed": seed,
         "softsense": __version__,
         "generator": "sinusoid-basis backtracking Adam v2",
@@ -162,7 +166,7 @@ def _generate_motion(
         total=store.items,
         # A restart resumes after its last good iteration of an unbroken run from the first.
         initial=int(sum(np.cumprod(v).sum() for v in valid)),
-        desc=f"motion {robot_name} ({profile})",
+        desc=f"motion {robot_name} ({prof.name})",
         unit="rollout",
         file=sys.stderr,
         disable=None if progress is None else not progress,

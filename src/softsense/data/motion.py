@@ -8,6 +8,12 @@ backtracking Adam on a task loss through the differentiable simulator (`Checkpoi
 - legged robots: walk towards +x (loss = -x of the centre of mass at the end);
 - arms: reach a target point drawn per restart (loss = squared tip-to-target distance).
 
+A profile with ``vary=True`` (``heldout``) varies the controllers between restarts
+(`draw_restart`): each restart has its own objective (cycled through
+`softsense.control.open_loop.objectives`), a frequency (the robot's frequency times a
+log-uniform factor) and a scale of its random initial weights; the store records them per item
+(``objective``, ``frequency_hz``, ``init_scale``) and the objective names in ``meta``.
+
 Every rollout of every iteration is one item of the store -- from the first, nearly random
 motions to the optimised gait -- so the motions are varied. Per frame an item holds the
 sensor readings of the N candidates, the positions and velocities of the same N particles
@@ -29,6 +35,7 @@ from ..control.open_loop import (
     Task,
     adam_moments,
     loss_and_gradient,
+    objectives,
 )
 from ..robots import make_robot
 from ..sensing import channel_names, choose_candidates, sensor_readings
@@ -39,8 +46,17 @@ from .store import DatasetStore, Field
 @dataclass(frozen=True)
 class MotionProfile:
     """Sizes of a motion dataset: ``restarts`` random initialisations x ``iterations`` Adam
-    steps, rollouts of ``duration_s`` seconds recorded at ``frames`` frames, ``candidates``
-    sensors/targets, Adam learning rate ``lr``."""
+    steps, rollouts of ``duration_s`` seconds recorded at ``frames`` frames (evenly spaced,
+    the last at the end), ``candidates`` sensors/targets, Adam learning rate ``lr``, initial
+    weights ~ N(0, ``init_scale``).
+
+    ``vary``: draw each restart's controller (`draw_restart`): an objective, a frequency of
+    ``frequency_factor`` (low, high) x the robot's frequency (log-uniform) and an initial
+    weight scale uniform in ``init_scale_range`` (low, high), which then replaces
+    ``init_scale``. With ``vary=False`` every restart has the robot's one objective and
+    frequency, as the fixed-controller profiles always had, and the three ``vary`` fields are
+    left out of the store's settings (`profile_settings`), so those stores are unchanged.
+    """
 
     name: str
     restarts: int
@@ -50,7 +66,13 @@ class MotionProfile:
     candidates: int = 400
     lr: float = 0.1
     init_scale: float = 0.5
+    vary: bool = False
+    frequency_factor: tuple[float, float] = (0.5, 2.0)
+    init_scale_range: tuple[float, float] = (0.2, 1.0)
 
+
+#: The `MotionProfile` fields that only a ``vary`` profile records in its settings.
+VARY_SETTINGS = ("vary", "frequency_factor", "init_scale_range")
 
 PROFILES = {
     "smoke": MotionProfile(
@@ -58,6 +80,18 @@ PROFILES = {
     ),
     "quick": MotionProfile("quick", restarts=3, iterations=6, duration_s=0.5, frames=25),
     "paper": MotionProfile("paper", restarts=8, iterations=20, duration_s=1.0, frames=50),
+    # Evaluation on held-out motions (issue 17): the splits are by restart, so there must be
+    # enough restarts for disjoint train / validation / test sets (18: e.g. 12 / 3 / 3), and
+    # the motions must differ between restarts by more than the random start, or a network
+    # trained on a few restarts cannot carry over to new ones -- hence `vary` (each restart
+    # its own objective, frequency and amplitude). Only 3 Adam iterations per restart (the
+    # spread comes from the restarts, and the first iterations are the most varied) and 10
+    # frames per 0.5 s rollout (one every 50 ms; neighbouring frames of a rollout are nearly
+    # copies) keep a robot's set near quick's size: 18 x 3 x 10 = 540 frames against
+    # 3 x 6 x 25 = 450. It costs 54 rollouts against quick's 18 (about 3x its time).
+    "heldout": MotionProfile(
+        "heldout", restarts=18, iterations=3, duration_s=0.5, frames=10, vary=True
+    ),
 }
 
 
@@ -65,7 +99,65 @@ def item_count(profile: MotionProfile) -> int:
     return profile.restarts * profile.iterations
 
 
+def profile_settings(profile: MotionProfile) -> dict:
+    """The profile as recorded in a store's settings and meta: every field, except that a
+    profile without ``vary`` leaves out the `VARY_SETTINGS` (so the fixed-controller stores
+    are the ones they always were)."""
+    settings = asdict(profile)
+    if not profile.vary:
+        for name in VARY_SETTINGS:
+            settings.pop(name)
+    return settings
+
+
+@dataclass(frozen=True)
+class RestartDraw:
+    """The controller of one restart: the index ``objective`` into
+    `softsense.control.open_loop.objectives` (robot), the controller's frequency
+    ``frequency_hz`` (Hz) and the standard deviation ``init_scale`` of its random initial
+    weights (dimensionless: the weights act inside a tanh)."""
+
+    objective: int
+    frequency_hz: float
+    init_scale: float
+
+
+#: The third seed word of the generator a ``vary`` restart draws its controller from
+#: (``(seed, restart, VARY_STREAM)``), apart from the one of its target and weights.
+VARY_STREAM = 1
+
+
+def draw_restart(robot, profile: MotionProfile, seed: int, restart: int) -> RestartDraw:
+    """The controller of restart ``restart`` of a dataset with base seed ``seed``.
+
+    Without ``profile.vary``: objective 0, the robot's frequency and ``profile.init_scale``
+    (nothing is drawn). With it: the objective cycles through the robot's objectives with
+    the restart (``restart % len(objectives)``, so every objective has as many restarts as
+    possible, give or take one, and a split by restart sees each in training); the frequency
+    is ``robot.frequency`` times a factor log-uniform in ``profile.frequency_factor`` and the
+    weight scale uniform in ``profile.init_scale_range``, both drawn from the generator
+    ``(seed, restart, VARY_STREAM)``: the same for the same (seed, restart) in any worker.
+    """
+    if not profile.vary:
+        return RestartDraw(0, float(robot.frequency), float(profile.init_scale))
+    rng = np.random.default_rng([seed, restart, VARY_STREAM])
+    low, high = profile.frequency_factor
+    factor = float(np.exp(rng.uniform(np.log(low), np.log(high))))
+    scale = float(rng.uniform(*profile.init_scale_range))
+    objective = restart % len(objectives(robot))
+    return RestartDraw(objective, float(robot.frequency) * factor, scale)
+
+
+#: The per-item fields a ``vary`` profile adds: what `draw_restart` drew for the item's restart.
+VARY_FIELDS = {
+    "objective": Field((), "int32"),
+    "frequency_hz": Field((), "float64"),
+    "init_scale": Field((), "float64"),
+}
+
+
 def fields(robot, profile: MotionProfile) -> dict[str, Field]:
+    """The per-item fields of a motion store (a ``vary`` profile adds `VARY_FIELDS`)."""
     T, N, d, G = profile.frames, profile.candidates, robot.dim, robot.num_groups
     return {
         "readings": Field((T, N, 2 * d), "float32"),
@@ -79,6 +171,7 @@ def fields(robot, profile: MotionProfile) -> dict[str, Field]:
         "loss": Field((), "float64"),
         "weights": Field((G, BASIS + 1), "float64"),
         "adam": Field((3, G, BASIS + 1), "float64"),
+        **(VARY_FIELDS if profile.vary else {}),
     }
 
 
@@ -105,10 +198,20 @@ def run_restart(
         robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
     )
     idx = wp.array(cand.astype(np.int32), dtype=wp.int32, device=model.device)
+    draw = draw_restart(robot, profile, seed, restart)
     rng = np.random.default_rng([seed, restart])
-    task = Task(robot, model, state, rng)
+    task = Task(robot, model, state, rng, objective=draw.objective)
     G = robot.num_groups
-    weights = rng.normal(0.0, profile.init_scale, size=(G, BASIS + 1))
+    weights = rng.normal(0.0, draw.init_scale, size=(G, BASIS + 1))
+    drawn = (
+        {
+            "objective": np.int32(draw.objective),
+            "frequency_hz": np.float64(draw.frequency_hz),
+            "init_scale": np.float64(draw.init_scale),
+        }
+        if profile.vary
+        else {}
+    )
     search = BacktrackingAdam(weights, profile.lr)
     first = restart * profile.iterations
     # Resume after the last of the unbroken run of good iterations from the first: only items
@@ -136,7 +239,7 @@ def run_restart(
     for it in range(start, profile.iterations):
         weights = search.weights
         loss, g_w, frames = loss_and_gradient(
-            roll, state, task, weights, steps, robot.frequency, sorted(frame_steps)
+            roll, state, task, weights, steps, draw.frequency_hz, sorted(frame_steps)
         )
         xs = np.stack([f.x.numpy() for f in frames])
         vs = np.stack([f.v.numpy() for f in frames])
@@ -155,6 +258,7 @@ def run_restart(
                 "loss": np.float64(loss),
                 "weights": weights,
                 "adam": adam,
+                **drawn,
             },
         )
         written += 1
@@ -166,7 +270,7 @@ def dataset_meta(robot, profile: MotionProfile) -> dict:
     cand = choose_candidates(
         robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
     )
-    return {
+    meta = {
         "robot": {
             "name": robot.name,
             "params": robot.meta,
@@ -177,6 +281,9 @@ def dataset_meta(robot, profile: MotionProfile) -> dict:
         "candidates": cand.tolist(),
         "candidate_rest_positions": robot.x[cand].round(6).tolist(),
         "channels": channel_names(robot.dim),
-        "profile": asdict(profile),
+        "profile": profile_settings(profile),
         "controller": f"tanh(sum_k W[g,k] sin(2 pi f t + 2 pi k/{BASIS}) + b[g])",
     }
+    if profile.vary:  # what the per-item ``objective`` indexes
+        meta["objectives"] = list(objectives(robot))
+    return meta

@@ -218,7 +218,9 @@ def test_compare_is_scipys_paired_t_test(grid):
         assert c.t == pytest.approx(expected.statistic, rel=1e-10)
         assert c.p < 0.05  # the planted difference is significant
         assert c.better
-        assert c.improvement == pytest.approx(np.mean((base - ref) / base), rel=1e-12)
+        # Issue 17: one definition of improvement, the ratio of the paired means.
+        assert c.improvement == pytest.approx((base.mean() - ref.mean()) / base.mean(), rel=1e-12)
+        assert c.improvement != pytest.approx(np.mean((base - ref) / base), rel=1e-6)
 
 
 def test_compare_pairs_only_shared_seeds(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from .args import METHOD_NAMES, POSITIVE, WORKERS, add_settings, check_out_dir
@@ -69,16 +70,35 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_experiment)
     r = sub.add_parser(
         "report",
-        help="write report.md / report.html of an experiment folder (or one run folder)",
+        help="write report.md / report.html of an experiment folder (or one run folder), "
+        "archive its run metrics, or print its tables as Markdown",
         description="Tables (Table I / III style), paired t-tests, gap closed, convergence "
         "curves, theta evolution, placements, sensor contributions and latent traversals of "
         "every finished run under DIR, written to DIR/report.md and DIR/report.html. Runs "
-        "whose files cannot be read are listed in the report's 'Skipped runs' section.",
+        "whose files cannot be read are listed in the report's 'Skipped runs' section. "
+        "DIR may also be an archive (runs.csv and grid.json, written by --archive): its "
+        "report has the tables and no figures. --format markdown prints every table to "
+        "stdout instead, the same text byte for byte from the run folders or their archive.",
     )
     r.add_argument(
         "dir",
-        help="experiment folder (softsense experiment --out), its runs/ folder, or any "
-        "folder below it down to one run folder",
+        help="experiment folder (softsense experiment --out), its runs/ folder, any "
+        "folder below it down to one run folder, or an archive folder",
+    )
+    r.add_argument(
+        "--format",
+        choices=("report", "markdown"),
+        default=None,
+        help="report: write DIR/report.md and DIR/report.html (the default without "
+        "--archive); markdown: print every table as Markdown to stdout",
+    )
+    r.add_argument(
+        "--archive",
+        default=None,
+        metavar="FOLDER",
+        help="write the archive of DIR's finished runs (runs.csv: one row of metrics per "
+        "run; grid.json: the grid's settings) into FOLDER, e.g. results/<grid>; no models, "
+        "datasets or arrays",
     )
     r.set_defaults(func=cmd_report)
 
@@ -103,18 +123,36 @@ def cmd_experiment(args) -> int:
     )
     run_grid(grid, workers=args.workers, ray=args.ray)
     if not args.no_report:
-        return cmd_report(argparse.Namespace(dir=args.out))
+        return cmd_report(argparse.Namespace(dir=args.out, format=None, archive=None))
     return 0
 
 
 def cmd_report(args) -> int:
-    from ..experiments.report import format_table, no_runs_message, write_report
-    from ..experiments.stats import load_runs
+    from ..experiments.archive import is_archive, load_source, write_archive
+    from ..experiments.report import format_table, no_runs_message, tables_markdown, write_report
 
-    records = load_runs(args.dir) if Path(args.dir).is_dir() else []
-    if not records:
-        raise ValueError(no_runs_message(args.dir))
-    path = write_report(args.dir)
-    print(format_table(records))
+    folder = Path(args.dir)
+    fmt, archive = getattr(args, "format", None), getattr(args, "archive", None)
+    if archive is not None and is_archive(folder):
+        raise ValueError(
+            f"{folder} is an archive already; --archive archives an experiment folder "
+            "(the one given to softsense experiment --out)"
+        )
+    source = load_source(folder)
+    if not source.records and not source.archive:
+        raise ValueError(no_runs_message(folder))
+    if archive is not None:
+        dest = write_archive(folder, archive, loaded=source)
+        print(
+            f"archive: {dest / 'runs.csv'} and {dest / 'grid.json'} ({len(source.records)} runs)",
+            file=sys.stderr if fmt == "markdown" else sys.stdout,
+        )
+        if fmt is None:
+            return 0
+    if fmt == "markdown":
+        sys.stdout.write(tables_markdown(source))
+        return 0
+    path = write_report(folder, source=source)
+    print(format_table(source.records))
     print(f"report: {path} (and {Path(path).with_suffix('.html')})")
     return 0

@@ -1,13 +1,27 @@
 """The experiment report: tables (Table I / III of the paper), significance tests, the
-gap-closed table and per-robot figures, written as Markdown and HTML from the run folders.
+gap-closed table and per-robot figures, written as Markdown and HTML from the run folders --
+or the same tables alone from an archive (`archive`).
 
 ``write_report(out)`` writes ``OUT/report.md``, ``OUT/report.html`` and the pictures in
 ``OUT/report_files/``. It needs nothing but the folders (see `layout`): a section whose data is
 missing (no learned runs, no theta, no latent traversal, ...) is replaced by a one-line note,
 and a figure that fails to draw becomes a note too, so a partial grid still gets a report.
 ``out`` may be an experiment folder, one run folder or any folder in between
-(`layout.run_folders`). A finished run whose files cannot be read is left out of the tables
-and listed, with the reason, under "Skipped runs".
+(`layout.run_folders`), or an archive folder (``runs.csv``: then the report has the tables and
+no figures). A finished run whose files cannot be read is left out of the tables and listed,
+with the reason, under "Skipped runs".
+
+``tables_markdown(source)`` is every table of the report as one Markdown document (what
+``softsense report DIR --format markdown`` prints): the same runs give the same text byte for
+byte, whether read from the run folders or from their archive -- no dates, paths or timings.
+
+The tables (`table_sections`): Table I (``test_error_at_best_val``, mean ± std over seeds),
+the network beside its reference predictors, the paper's ``min_test_error`` only when every
+run recorded it (new runs read the test split once and do not), position / body-frame
+position / velocity RMSE when recorded, the paired t-tests per budget and pooled per robot
+(Table III, one definition of improvement: `stats.improvement`), the network against its
+reference predictors, and the gap closed per budget and pooled. Under each table, a note
+when runs were split by trajectory (`tables.split_note`).
 
 The HTML is converted from the Markdown by `markdown_to_html` with markdown-it-py
 (CommonMark plus GFM pipe tables), so the HTML says what the Markdown says, as any Markdown
@@ -24,34 +38,56 @@ from pathlib import Path
 from markdown_it import MarkdownIt
 from markdown_it.renderer import RendererHTML
 
+from .archive import Source, load_source
 from .figures import MISSING as _MISSING
 from .figures import Figures, pick_run, safe_name
-from .layout import METRIC_KEYS, is_done, run_folders
+from .layout import METRIC_KEYS, run_folders
 from .stats import (
     FULL,
     HEADLINE_METRIC,
     REFERENCE,
     RunRecord,
     compare,
+    compare_to_references,
     gap_closed,
-    load_runs,
     method_sort_key,
 )
-from .tables import format_gap_table, format_significance, format_table, md_table, num
+from .tables import (
+    REFERENCE_PREDICTORS,
+    format_gap_table,
+    format_references,
+    format_significance,
+    format_table,
+    has_metric,
+    md_table,
+    num,
+    reference_names,
+    split_note,
+)
 from .tasks import task_of_problem
 
 __all__ = [
+    "ERROR_TABLES",
     "PAPER_METRIC",
     "format_gap_table",
     "format_significance",
     "format_table",
     "markdown_to_html",
     "no_runs_message",
+    "table_sections",
+    "tables_markdown",
     "write_report",
 ]
 
-#: The paper's metric (Table I): minimum test error over the epochs.
+#: The paper's metric (Table I): minimum test error over the epochs. Runs that read the test
+#: split once (issue 17) no longer record it; its table is shown only when every run has it.
 PAPER_METRIC = "min_test_error"
+#: Tables of one more metric each, shown when some run recorded it: (metric, title).
+ERROR_TABLES = (
+    ("test_position_rmse_mm", "Position RMSE (mm, world frame)"),
+    ("test_body_position_rmse_mm", "Position RMSE (mm, body frame: best rigid rotation removed)"),
+    ("test_velocity_rmse_mm_s", "Velocity RMSE (mm/s)"),
+)
 
 
 # ----------------------------------------------------------------------------- Markdown -> HTML
@@ -102,16 +138,13 @@ def markdown_to_html(md: str, title: str = "softsense report") -> str:
 # ----------------------------------------------------------------------------- report
 
 
-def _unfinished(out: Path) -> int:
-    return sum(1 for p in run_folders(out) if not is_done(p))
-
-
 def no_runs_message(folder: str | Path) -> str:
     """One line saying why ``folder`` gives no report and what to pass instead (for a
     command that found no finished runs in it)."""
     folder = Path(folder)
     expected = (
-        "pass the folder given to softsense experiment --out (the one holding runs/), or a "
+        "pass an archive folder (holding runs.csv, written by softsense report OUT --archive), "
+        "the folder given to softsense experiment --out (the one holding runs/), or a "
         "folder below it down to one run folder OUT/runs/<robot>/<method>/tau<N>/seed<S>"
     )
     if not folder.exists():
@@ -127,8 +160,9 @@ def no_runs_message(folder: str | Path) -> str:
     return f"{folder} holds no run folders; {expected}"
 
 
-def _skipped_section(skipped: list[tuple[Path, str]], out: Path) -> list[str]:
-    """The runs `load_runs` could not read, each with its reason: they are in no table."""
+def _skipped_section(skipped: list[tuple[str, str]]) -> list[str]:
+    """The runs `load_runs` could not read (folder relative to the source, reason): they are
+    in no table."""
     if not skipped:
         return []
     md = [
@@ -139,11 +173,7 @@ def _skipped_section(skipped: list[tuple[Path, str]], out: Path) -> list[str]:
         "next softsense experiment train it again):",
         "",
     ]
-    for path, reason in skipped:
-        try:
-            name = path.relative_to(out)
-        except ValueError:
-            name = path
+    for name, reason in skipped:
         md.append(f"- `{name}`: {' '.join(reason.split())}")
     return md + [""]
 
@@ -276,92 +306,193 @@ def _robot_section(robot: str, records: list[RunRecord], figs: Figures) -> list[
     return md + task.report_section(robot, mine, figs)
 
 
-def _section(title: str, text: Callable[[], str]) -> list[str]:
+def _section(title: str, text: Callable[[], str], note: str = "") -> list[str]:
     try:
         body = text()
     except Exception as e:  # one broken table must not hide the others
         warnings.warn(f"report section {title!r} failed: {e}", RuntimeWarning, stacklevel=2)
         body = f"_Could not compute this section: {type(e).__name__}: {e}_"
-    return [f"## {title}", "", body, ""]
+    return [f"## {title}", "", body, ""] + ([note, ""] if note else [])
 
 
-def write_report(out: str | Path, path: str | Path | None = None) -> Path:
+def _summary(source: Source) -> list[str]:
+    """The report's opening lines: what was read, and what the errors are."""
+    records = source.records
+    robots = sorted({r.robot for r in records})
+    methods = sorted({r.method for r in records}, key=method_sort_key)
+    seeds = sorted({r.seed for r in records})
+    n = source.unfinished
+    metrics = f"`{HEADLINE_METRIC}`: {METRIC_KEYS[HEADLINE_METRIC]}"
+    if has_metric(records, PAPER_METRIC, every=True):
+        metrics += f"; `{PAPER_METRIC}`: the paper's metric, minimum test error over all epochs"
+    return [
+        "# softsense experiment report",
+        "",
+        f"- runs: {len(records)} finished"
+        + (f", {n} unfinished (ignored)" if n else "")
+        + (
+            f", {len(source.skipped)} unreadable (skipped, see Skipped runs)"
+            if source.skipped
+            else ""
+        ),
+        f"- robots: {', '.join(robots) or _MISSING}",
+        f"- methods: {', '.join(methods) or _MISSING}",
+        f"- seeds: {', '.join(map(str, seeds)) or _MISSING}",
+        "",
+        f"Errors are mean squared errors of the normalised targets (lower is better); {metrics}.",
+        "",
+    ]
+
+
+def table_sections(records: list[RunRecord]) -> list[str]:
+    """Every table of the report, as Markdown lines (see the module docstring); a table whose
+    metric no run recorded is left out, and a table that fails becomes a one-line note."""
+    note = split_note(records)
+    refs = reference_names(records)
+    md = _section(
+        f"Table I: {HEADLINE_METRIC} (mean ± std over seeds)",
+        lambda: format_table(records, HEADLINE_METRIC),
+        note,
+    )
+    if refs:
+        md += _section(
+            "Table I, reference predictors: each run's network beside the predictors fitted on "
+            "its training split (test error, mean ± std over seeds)",
+            lambda: format_references(records),
+            note,
+        )
+    if has_metric(records, PAPER_METRIC, every=True):
+        md += _section(
+            f"Table I (paper metric): {PAPER_METRIC} (mean ± std over seeds)",
+            lambda: format_table(records, PAPER_METRIC),
+            note,
+        )
+    for metric, title in ERROR_TABLES:
+        if has_metric(records, metric):
+            md += _section(
+                f"{title}: {metric} (mean ± std over seeds)",
+                lambda metric=metric: format_table(records, metric),
+                note,
+            )
+    definition = (
+        "improvement = (mean baseline - mean {ref}) / mean baseline over the {cells} both "
+        "methods have; p: paired t-test over the same {cells}; n: number of pairs."
+    )
+    md += _section(
+        f"Significance: {REFERENCE} vs each baseline per budget (paired t-test by seed)",
+        lambda: (
+            definition.format(ref=REFERENCE, cells="seeds")
+            + "\n\n"
+            + format_significance(compare(records, REFERENCE, HEADLINE_METRIC))
+        ),
+        note,
+    )
+    md += _section(
+        "Table III: all budgets pooled per robot (paired by budget and seed)",
+        lambda: (
+            definition.format(ref=REFERENCE, cells="(tau, seed) cells")
+            + "\n\n"
+            + format_significance(compare(records, REFERENCE, HEADLINE_METRIC, pooled=True))
+        ),
+        note,
+    )
+    if refs:
+        md += _section(
+            f"Table III, {REFERENCE} network vs the reference predictors on its own runs "
+            "(pooled per robot, paired by budget and seed)",
+            lambda: (
+                "baseline: "
+                + "; ".join(f"{n} = {REFERENCE_PREDICTORS.get(n, n)}" for n in refs)
+                + ".\n\n"
+                + format_significance(compare_to_references(records, refs))
+            ),
+            note,
+        )
+    gap = (
+        "(mean random - mean method) / (mean random - mean full) over the {cells} where the "
+        "method, random and full all have a run; 0 = random placement, 1 = every candidate "
+        "sensed."
+    )
+    md += _section(
+        "Gap closed per budget: (random - method) / (random - full)",
+        lambda: (
+            gap.format(cells="seeds")
+            + "\n\n"
+            + format_gap_table(gap_closed(records, HEADLINE_METRIC))
+        ),
+        note,
+    )
+    md += _section(
+        "Gap closed, all budgets pooled per robot",
+        lambda: (
+            gap.format(cells="(tau, seed) cells")
+            + "\n\n"
+            + format_gap_table(gap_closed(records, HEADLINE_METRIC, pooled=True))
+        ),
+        note,
+    )
+    return md
+
+
+def _text(md: list[str]) -> str:
+    return "\n".join(md).rstrip() + "\n"
+
+
+def tables_markdown(source: Source | str | Path) -> str:
+    """Every table of the report of ``source`` (a `Source`, or a folder for
+    `archive.load_source`) as one Markdown document: the opening summary, the tables and the
+    skipped runs, no figures. Deterministic: the same runs give the same text, byte for byte,
+    from their folders or from their archive."""
+    if not isinstance(source, Source):
+        source = load_source(source)
+    md = _summary(source)
+    if not source.records:
+        md += ["_No finished runs: nothing to report yet._", ""]
+    else:
+        md += table_sections(source.records)
+    return _text(md + _skipped_section(source.skipped))
+
+
+def write_report(
+    out: str | Path, path: str | Path | None = None, source: Source | None = None
+) -> Path:
     """Write the experiment report of ``out`` and return the Markdown file's path.
 
     Writes ``path`` (default ``OUT/report.md``), the same report as HTML next to it
     (``.html``) and its pictures in ``<stem>_files/`` beside it (``OUT/report_files/``).
 
-    Contents: Table I (headline metric ``test_error_at_best_val`` and the paper's
-    ``min_test_error``, ``mean ± std`` over seeds, best method per row in bold), paired t-tests
-    of the learned placement against every baseline per budget and pooled per robot (Table
-    III), the share of the random-to-full gap each method closes, and per robot: convergence
-    per budget, theta evolution, placement pictures (seed 0), sensor contributions and the
-    latent traversal of the learned run.
+    Contents: the tables of `table_sections` and, unless ``out`` is an archive (no figures
+    can be drawn from one), per robot: convergence per budget, theta evolution, placement
+    pictures (seed 0), sensor contributions and the task's section (e.g. the latent traversal
+    of the learned run). ``source``: the runs of ``out`` when the caller read them already
+    (`archive.load_source`).
     """
     out = Path(out)
     md_path = Path(path) if path is not None else out / "report.md"
     md_path.parent.mkdir(parents=True, exist_ok=True)
-    folder = md_path.parent / f"{md_path.stem}_files"
-    folder.mkdir(parents=True, exist_ok=True)
-    figs = Figures(folder, folder.name)
-
-    skipped: list[tuple[Path, str]] = []
-    records = load_runs(out, skipped=skipped)
-    robots = sorted({r.robot for r in records})
-    methods = sorted({r.method for r in records}, key=method_sort_key)
-    seeds = sorted({r.seed for r in records})
-    md = ["# softsense experiment report", ""]
-    md += [
-        f"- runs: {len(records)} finished"
-        + (f", {n} unfinished (ignored)" if (n := _unfinished(out)) else "")
-        + (f", {len(skipped)} unreadable (skipped, see Skipped runs)" if skipped else ""),
-        f"- robots: {', '.join(robots) or _MISSING}",
-        f"- methods: {', '.join(methods) or _MISSING}",
-        f"- seeds: {', '.join(map(str, seeds)) or _MISSING}",
-        "",
-        "Errors are mean squared errors of the normalised targets (lower is better); "
-        f"`{HEADLINE_METRIC}`: {METRIC_KEYS[HEADLINE_METRIC]}; "
-        f"`{PAPER_METRIC}`: {METRIC_KEYS[PAPER_METRIC]}.",
-        "",
-    ]
+    source = source if source is not None else load_source(out)
+    records = source.records
+    md = _summary(source)
     if not records:
         md += ["_No finished runs: nothing to report yet._", ""]
     else:
-        md += _section(
-            f"Table I: {HEADLINE_METRIC} (mean ± std over seeds)",
-            lambda: format_table(records, HEADLINE_METRIC),
-        )
-        md += _section(
-            f"Table I (paper metric): {PAPER_METRIC} (mean ± std over seeds)",
-            lambda: format_table(records, PAPER_METRIC),
-        )
-        md += _section(
-            f"Significance: {REFERENCE} vs each baseline (paired t-test by seed)",
-            lambda: (
-                "improvement = mean over seeds of (baseline - learned) / baseline.\n\n"
-                + format_significance(compare(records, REFERENCE, HEADLINE_METRIC))
-            ),
-        )
-        md += _section(
-            "Table III: all budgets pooled per robot (paired by budget and seed)",
-            lambda: format_significance(compare(records, REFERENCE, HEADLINE_METRIC, pooled=True)),
-        )
-        md += _section(
-            "Gap closed: (random - method) / (random - full)",
-            lambda: (
-                "0 = random placement, 1 = every candidate sensed.\n\n"
-                + format_gap_table(gap_closed(records, HEADLINE_METRIC))
-            ),
-        )
-        for robot in robots:
-            try:
-                md += _robot_section(robot, records, figs)
-            except Exception as e:  # a broken robot must not hide the others
-                warnings.warn(f"report section {robot} failed: {e}", RuntimeWarning, stacklevel=2)
-                md += [f"## {robot}", "", f"_Could not draw this robot: {e}_", ""]
+        md += table_sections(records)
+        if source.archive:
+            md += ["_An archive holds no models or arrays: tables only, no figures._", ""]
+        else:
+            folder = md_path.parent / f"{md_path.stem}_files"
+            folder.mkdir(parents=True, exist_ok=True)
+            figs = Figures(folder, folder.name)
+            for robot in sorted({r.robot for r in records}):
+                try:
+                    md += _robot_section(robot, records, figs)
+                except Exception as e:  # a broken robot must not hide the others
+                    warnings.warn(
+                        f"report section {robot} failed: {e}", RuntimeWarning, stacklevel=2
+                    )
+                    md += [f"## {robot}", "", f"_Could not draw this robot: {e}_", ""]
 
-    md += _skipped_section(skipped, out)
-    text = "\n".join(md).rstrip() + "\n"
+    text = _text(md + _skipped_section(source.skipped))
     md_path.write_text(text, encoding="utf-8")
     md_path.with_suffix(".html").write_text(markdown_to_html(text), encoding="utf-8")
     return md_path

@@ -7,7 +7,9 @@ Every setting is checked (`validation.validate_grid`) before a file is written o
 generated. A run whose checkpoint cannot be read (truncated, refused, of another network) is
 named in a warning line, its checkpoint kept aside as ``checkpoint.pt.corrupt-<n>``, and it
 trains from scratch while the grid goes on (`train.train_run` with
-``bad_checkpoint="retrain"``)."""
+``bad_checkpoint="retrain"``). However the grid ends, it leaves ``OUT/archive/`` (`archive`:
+the metrics of every finished run, from which ``softsense report OUT/archive --format
+markdown`` prints the tables)."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from pathlib import Path
 
 from ..parallel import pool_results, ray_results
 from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
+from ..text import one_line
 from .config import GridConfig, RunConfig, run_settings
 from .layout import is_done, read_json, run_dir, write_json
 from .tasks import TASKS, LearningTask
@@ -222,4 +225,17 @@ def run_grid(
             status(f"{done}: {metrics['test_error_at_best_val']:.4f}")
     finally:
         bar.close()
+        _archive(out)
     return folders
+
+
+def _archive(out: Path) -> None:
+    """Write ``OUT/archive/`` (`archive.write_archive`: every finished run's metrics, what
+    the tables are made of) at the end of a grid, finished or interrupted; a failure is a
+    warning line on stderr, never the grid's error."""
+    from .archive import write_archive
+
+    try:
+        write_archive(out, out / "archive")
+    except Exception as err:  # the runs are safe in their folders: say so, keep the error
+        print(f"warning: OUT/archive not written: {one_line(err)}", file=sys.stderr)

@@ -10,7 +10,16 @@ Everything here works from the folders alone: `load_runs` reads every finished r
   closes, ``(random - method) / (random - full)``: 0 = no better than random, 1 = as good as
   sensing every candidate.
 
-Errors are the normalised mean squared errors of `layout` (lower is better).
+**One definition of improvement everywhere** (`improvement`): over the cells that both methods
+have (paired by seed, or by (tau, seed) when pooled), ``(mean baseline - mean reference) / mean
+baseline`` -- a ratio of means, never a mean of per-pair ratios (which weights a cell with a
+small baseline error more, and which for the elephant straddled the 10 % target). The gap
+closed uses the same paired means (`gap_closed`).
+
+Errors are the normalised mean squared errors of `layout` (lower is better). A record's
+metrics are read through `flat_metrics`, so the nested ``references`` of ``metrics.json``
+are scalar metrics too (``ref_nn1_tau_test_error``); a record read from an archive
+(`softsense.experiments.archive`) holds them flat already.
 """
 
 from __future__ import annotations
@@ -43,8 +52,11 @@ __all__ = [
     "RunRecord",
     "aggregate",
     "compare",
+    "compare_to_references",
+    "flat_metrics",
     "full_means",
     "gap_closed",
+    "improvement",
     "load_run",
     "load_runs",
     "method_sort_key",
@@ -55,12 +67,43 @@ HEADLINE_METRIC = "test_error_at_best_val"
 #: Method that `compare` tests against the others by default.
 REFERENCE = LEARNED
 
+#: How `flat_metrics` prefixes the entries of a nested metrics dict (others: its own key).
+_PREFIXES = {"references": "ref"}
+
 _RUN_PATH = re.compile(r"tau(?P<tau>-?\d+)$"), re.compile(r"seed(?P<seed>-?\d+)$")
+
+
+def _scalar(value: object) -> bool:
+    return isinstance(value, (bool, int, float, str))
+
+
+def flat_metrics(metrics: dict) -> dict[str, bool | int | float | str]:
+    """The scalar entries of a ``metrics.json`` dict, nested dicts flattened with ``_``.
+
+    Lists (``contributions``, ``confusion``, split indices) and None are left out. The
+    ``references`` entry becomes ``ref_<predictor>_<key>``: ``{"references": {"nn1_tau":
+    {"test_error": 0.4}}}`` gives ``{"ref_nn1_tau_test_error": 0.4}``; any other nested dict
+    ``<key>_<sub>``. A flat dict is returned as it is (so an archive's rows read the same).
+    """
+    out: dict[str, bool | int | float | str] = {}
+
+    def walk(prefix: str, d: dict) -> None:
+        for key, value in d.items():
+            name = f"{prefix}_{key}" if prefix else str(key)
+            if isinstance(value, dict):
+                walk(_PREFIXES.get(name, name) if not prefix else name, value)
+            elif _scalar(value):
+                out[name] = value
+
+    walk("", metrics if isinstance(metrics, dict) else {})
+    return out
 
 
 @dataclass
 class RunRecord:
-    """One finished run, as read from ``OUT/runs/<robot>/<method>/tau<tau>/seed<seed>/``.
+    """One finished run, as read from ``OUT/runs/<robot>/<method>/tau<tau>/seed<seed>/`` (or
+    from a row of an archive's ``runs.csv``: then ``placement`` and ``curves`` are empty,
+    ``metrics`` is already flat and ``path`` is the run's folder relative to the experiment).
 
     Attributes:
         robot, method, tau, seed: identity of the run, taken from the folder path (the layout
@@ -89,11 +132,19 @@ class RunRecord:
     traversal_path: Path | None = None
 
     def metric(self, name: str) -> float | None:
-        """The scalar metric ``name`` as a float, or None when the run did not record it."""
+        """The scalar metric ``name`` (a key of `flat_metrics`, e.g. ``test_error_at_best_val``
+        or ``ref_nn1_tau_test_error``) as a float, or None when the run did not record it."""
         value = self.metrics.get(name)
+        if value is None and "_" in name:
+            value = flat_metrics(self.metrics).get(name)
         if value is None or isinstance(value, (list, dict, str)):
             return None
         return float(value)
+
+    def text(self, name: str) -> str | None:
+        """The string metric ``name`` (e.g. ``split_unit``), or None."""
+        value = self.metrics.get(name)
+        return value if isinstance(value, str) else None
 
     @property
     def rest_positions(self) -> np.ndarray | None:
@@ -132,8 +183,8 @@ class Comparison:
         tau: the budget, or None when all budgets were pooled (`compare` with ``pooled``).
         n: number of pairs (seeds -- or (tau, seed) when pooled -- that both methods have).
         reference_mean, baseline_mean: means over those pairs.
-        improvement: mean over the pairs of ``(baseline - reference) / baseline``; 0.3 means
-            the reference has 30 % less error (nan without pairs).
+        improvement: `improvement` of the paired means, ``(baseline_mean - reference_mean) /
+            baseline_mean``; 0.3 means the reference has 30 % less error (nan without pairs).
         t, p: ``scipy.stats.ttest_rel(reference, baseline)`` statistic and two-sided p-value;
             nan with fewer than 2 pairs or when every paired difference is 0 (identical
             methods); when every difference is the same non-zero number scipy gives p = 0.
@@ -157,19 +208,23 @@ class Comparison:
 
 @dataclass(frozen=True)
 class GapClosed:
-    """Share of the random-to-full gap a method closes for one robot and budget.
+    """Share of the random-to-full gap a method closes for one robot and budget (or all
+    budgets pooled: ``tau`` None).
 
-    ``value = (random - method) / (random - full)`` from seed means; ``full`` is the robot's
-    full-sensorisation mean (any tau). nan when random or full is missing or random == full.
+    ``value = (random_mean - method_mean) / (random_mean - full_mean)`` over the ``n`` paired
+    cells: the (tau, seed) cells where the method and random both have a run and full has
+    that seed (full's own tau is N: it pairs by seed, its value repeated for each tau). nan
+    without such cells or when random == full.
     """
 
     robot: str
-    tau: int
+    tau: int | None
     method: str
     value: float
     method_mean: float
     random_mean: float
     full_mean: float
+    n: int = 0
 
 
 def _curves_as_columns(curves: object) -> dict[str, list]:
@@ -315,6 +370,15 @@ def aggregate(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> li
     return rows
 
 
+def improvement(reference_mean: float, baseline_mean: float) -> float:
+    """The one definition of improvement: ``(baseline_mean - reference_mean) / baseline_mean``,
+    both means over the same paired cells (0.3: the reference has 30 % less error); nan when
+    either is nan or the baseline's mean is 0."""
+    if not (np.isfinite(reference_mean) and np.isfinite(baseline_mean)) or baseline_mean == 0:
+        return math.nan
+    return float((baseline_mean - reference_mean) / baseline_mean)
+
+
 def _paired(ref: Sequence[float], base: Sequence[float]) -> tuple[float, float]:
     """(t, p) of scipy's paired t-test; nan with fewer than 2 pairs."""
     if len(ref) < 2:
@@ -340,12 +404,7 @@ def _comparison(
     r = np.array([ref[k] for k in keys], np.float64)
     b = np.array([base[k] for k in keys], np.float64)
     t, p = _paired(r, b)
-    if len(keys):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            improvement = float(np.mean((b - r) / b))
-        r_mean, b_mean = float(r.mean()), float(b.mean())
-    else:
-        improvement = r_mean = b_mean = math.nan
+    r_mean, b_mean = (float(r.mean()), float(b.mean())) if len(keys) else (math.nan, math.nan)
     return Comparison(
         robot=robot,
         tau=tau,
@@ -354,7 +413,7 @@ def _comparison(
         n=len(keys),
         reference_mean=r_mean,
         baseline_mean=b_mean,
-        improvement=improvement,
+        improvement=improvement(r_mean, b_mean),
         t=t,
         p=p,
         better=bool(len(keys) and r_mean < b_mean),
@@ -397,6 +456,36 @@ def compare(
     return out
 
 
+def compare_to_references(
+    records: Iterable[RunRecord],
+    names: Sequence[str],
+    method: str = REFERENCE,
+    metric: str = HEADLINE_METRIC,
+) -> list[Comparison]:
+    """``method``'s network against the reference predictors of its own runs, pooled per
+    robot: for each predictor ``name`` of ``names``, the pairs are the (tau, seed) runs of
+    ``method`` that recorded both ``metric`` and ``ref_<name>_test_error`` (one run gives
+    both numbers: the same split, sensors and targets). Rows are `Comparison` objects with
+    ``baseline = name`` and ``tau = None``, sorted by robot, then in ``names`` order."""
+    ref: dict[str, dict[tuple[int, int], float]] = defaultdict(dict)
+    base: dict[tuple[str, str], dict[tuple[int, int], float]] = defaultdict(dict)
+    for r in records:
+        v = r.metric(metric)
+        if r.method != method or v is None:
+            continue
+        for name in names:
+            b = r.metric(f"ref_{name}_test_error")
+            if b is not None:
+                ref[r.robot][(r.tau, r.seed)] = v
+                base[(r.robot, name)][(r.tau, r.seed)] = b
+    return [
+        _comparison(robot, None, name, method, ref[robot], base[(robot, name)])
+        for robot in sorted(ref)
+        for name in names
+        if (robot, name) in base
+    ]
+
+
 def full_means(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> dict[str, float]:
     """``{robot: mean of metric over every full-sensorisation run of that robot}`` (any tau)."""
     by_robot: dict[str, list[float]] = defaultdict(list)
@@ -407,24 +496,55 @@ def full_means(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> d
     return {robot: float(np.mean(v)) for robot, v in by_robot.items()}
 
 
-def gap_closed(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> list[GapClosed]:
-    """``(random - method) / (random - full)`` per (robot, tau, method) from seed means.
+def _full_by_seed(records: Iterable[RunRecord], metric: str) -> dict[str, dict[int, float]]:
+    """``{robot: {seed: full's value}}``; a seed with several full budgets gets their mean."""
+    got: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        v = r.metric(metric)
+        if r.method == FULL and v is not None:
+            got[r.robot][r.seed].append(v)
+    return {
+        robot: {s: float(np.mean(v)) for s, v in by_seed.items()} for robot, by_seed in got.items()
+    }
 
-    ``full`` is the robot's full-sensorisation mean over all its full runs (whatever their
-    tau); it gets no row itself (it closes the gap by definition). Random gets a row (0 when it
-    exists). Values above 1 mean better than full sensing, below 0 worse than random.
+
+def _gap(
+    robot: str, tau: int | None, method: str, cells: list[tuple[float, float, float]]
+) -> GapClosed:
+    """`GapClosed` of ``cells``: (method, random, full) values of the paired cells."""
+    if not cells:
+        return GapClosed(robot, tau, method, math.nan, math.nan, math.nan, math.nan, 0)
+    m, rnd, fl = (float(np.mean(c)) for c in zip(*cells))
+    denom = rnd - fl
+    value = (rnd - m) / denom if np.isfinite(denom) and denom != 0 else math.nan
+    return GapClosed(robot, tau, method, float(value), m, rnd, fl, len(cells))
+
+
+def gap_closed(
+    records: Iterable[RunRecord], metric: str = HEADLINE_METRIC, pooled: bool = False
+) -> list[GapClosed]:
+    """``(random - method) / (random - full)`` per (robot, tau, method), from the means over
+    the paired cells (see `GapClosed`: the seeds -- or (tau, seed) when ``pooled`` -- where
+    the method, random and full all have a run).
+
+    Every non-full method of a (robot, tau) gets a row (nan without paired cells); full gets
+    none (it closes the gap by definition); random's is 0. Values above 1 mean better than
+    full sensing, below 0 worse than random.
+
+    Args:
+        pooled: one row per (robot, method) over all its budgets (``tau=None``).
     """
     records = list(records)
-    full = full_means(records, metric)
-    means = {(a.robot, a.tau, a.method): a.mean for a in aggregate(records, metric)}
-    out = []
-    for (robot, tau, method), m in means.items():
+    full = _full_by_seed(records, metric)
+    vals = _values(records, metric)
+    rows: dict[tuple[str, int | None, str], list[tuple[float, float, float]]] = {}
+    for (robot, tau, method), by_seed in sorted(vals.items()):
         if method == FULL:
             continue
-        rnd = means.get((robot, tau, RANDOM), math.nan)
-        fl = full.get(robot, math.nan)
-        denom = rnd - fl
-        value = (rnd - m) / denom if np.isfinite(denom) and denom != 0 else math.nan
-        out.append(GapClosed(robot, tau, method, float(value), m, rnd, fl))
-    out.sort(key=lambda g: (g.robot, g.tau, method_sort_key(g.method)))
+        cells = rows.setdefault((robot, None if pooled else tau, method), [])
+        rnd = vals.get((robot, tau, RANDOM), {})
+        fl = full.get(robot, {})
+        cells += [(v, rnd[s], fl[s]) for s, v in sorted(by_seed.items()) if s in rnd and s in fl]
+    out = [_gap(robot, tau, method, cells) for (robot, tau, method), cells in rows.items()]
+    out.sort(key=lambda g: (g.robot, -1 if g.tau is None else g.tau, method_sort_key(g.method)))
     return out

@@ -1,11 +1,16 @@
-"""The report's tables as Markdown: Table I (`format_table`), the paired t-tests of Table III
-(`format_significance`) and the gap-closed table (`format_gap_table`), from run records
-(`stats.load_runs`) or the rows `stats` reduces them to.
+"""The report's tables as Markdown: Table I (`format_table`), the reference predictors beside
+each network (`format_references`), the paired t-tests of Table III (`format_significance`)
+and the gap-closed table (`format_gap_table`), from run records (`stats.load_runs`, or an
+archive's `archive.read_archive`) or the rows `stats` reduces them to; `split_note` flags runs
+whose test motions are neighbours of training motions.
+
+Every function here is deterministic: the same records give the same text, byte for byte.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 
@@ -20,10 +25,34 @@ from .stats import (
     GapClosed,
     RunRecord,
     aggregate,
+    flat_metrics,
     method_sort_key,
 )
 
-__all__ = ["format_gap_table", "format_significance", "format_table", "md_table", "num"]
+__all__ = [
+    "REFERENCE_PREDICTORS",
+    "format_gap_table",
+    "format_references",
+    "format_significance",
+    "format_table",
+    "has_metric",
+    "md_table",
+    "num",
+    "reference_names",
+    "split_note",
+]
+
+#: The reference predictors of ``metrics.json``'s ``references`` (issue 17) in table order,
+#: with their column heading; a predictor not named here gets a column too, after these.
+REFERENCE_PREDICTORS = {
+    "nn1_tau": "1-NN, own sensors",
+    "ridge_tau": "ridge, own sensors",
+    "nn1_all": "1-NN, all candidates",
+    "mean": "mean, no sensors",
+}
+_REFERENCE_METRIC = re.compile(r"ref_(?P<name>.+)_test_error$")
+#: The note under a table with runs split by trajectory (`split_note`).
+TRAJECTORY_NOTE = "split by trajectory: test motions are neighbours of training motions"
 
 
 def num(x: float, digits: int = 3) -> str:
@@ -39,6 +68,35 @@ def _p(p: float) -> str:
     if p == 0:  # scipy's answer when every paired difference is the same non-zero number
         return "0"
     return f"{p:.2e}" if p < 1e-3 else f"{p:.3f}"
+
+
+def has_metric(records: Iterable[RunRecord], metric: str, every: bool = False) -> bool:
+    """Whether any (``every``: each) of ``records`` recorded the scalar ``metric``."""
+    got = [r.metric(metric) is not None for r in records]
+    return bool(got) and (all(got) if every else any(got))
+
+
+def reference_names(records: Iterable[RunRecord]) -> list[str]:
+    """The reference predictors some record has a ``test_error`` of, in table order."""
+    found = set()
+    for r in records:
+        for key in flat_metrics(r.metrics):
+            m = _REFERENCE_METRIC.match(key)
+            if m and r.metric(key) is not None:
+                found.add(m["name"])
+    known = [n for n in REFERENCE_PREDICTORS if n in found]
+    return known + sorted(found - set(known))
+
+
+def split_note(records: Iterable[RunRecord]) -> str:
+    """A one-line Markdown note naming the problems whose runs were split by trajectory
+    (``split_unit: "trajectory"`` in their metrics), or "" when none was."""
+    records = list(records)
+    flagged = [r for r in records if r.text("split_unit") == "trajectory"]
+    if not flagged:
+        return ""
+    problems = ", ".join(sorted({r.robot for r in flagged}))
+    return f"> **Note:** {TRAJECTORY_NOTE} ({len(flagged)} of {len(records)} runs: {problems})."
 
 
 def md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
@@ -118,13 +176,53 @@ def format_table(
     return md_table(header, out_rows)
 
 
+def _mean_std(r: AggregateRow | None, digits: int) -> str:
+    return _MISSING if r is None else f"{num(r.mean, digits)} ± {num(r.std, digits)}"
+
+
+def format_references(records: Iterable[RunRecord], digits: int = 3) -> str:
+    """The network beside the reference predictors of its own run, as Markdown: rows
+    (robot, tau, method) of the runs that recorded references, columns ``network`` (the
+    headline metric) and each predictor found (`reference_names`: 1-NN and ridge on the run's
+    own sensors, 1-NN on all candidates, the training mean), ``mean ± std`` over seeds of
+    their test errors; the lowest mean of each row in bold."""
+    records = list(records)
+    names = reference_names(records)
+    if not names:
+        return "_No finished run recorded reference predictors._"
+    metrics = [HEADLINE_METRIC, *(f"ref_{n}_test_error" for n in names)]
+    cells = [{(a.robot, a.tau, a.method): a for a in aggregate(records, m)} for m in metrics]
+    keys = sorted(
+        set().union(*(c.keys() for c in cells[1:])),
+        key=lambda k: (k[0], k[1], method_sort_key(k[2])),
+    )
+    rows = []
+    for key in keys:
+        got = [c.get(key) for c in cells]
+        means = [g.mean for g in got if g is not None and np.isfinite(g.mean)]
+        best = min(means) if means else math.nan
+        row = [
+            f"**{_mean_std(g, digits)}**"
+            if g is not None and g.mean == best
+            else _mean_std(g, digits)
+            for g in got
+        ]
+        rows.append([key[0], str(key[1]), key[2], *row])
+    header = ["robot", "tau", "method", "network"]
+    header += [REFERENCE_PREDICTORS.get(n, n) for n in names]
+    return md_table(header, rows)
+
+
 def format_significance(comparisons: Sequence[Comparison], digits: int = 3) -> str:
-    """Markdown table of `compare` rows: improvement %, p-value and number of pairs."""
+    """Markdown table of `compare` rows: the paired means, the improvement
+    (`stats.improvement` of those means, in %), the paired t-test's p-value and the number of
+    pairs ``n``."""
     if not comparisons:
         return "_No method shares seeds with the reference._"
     pooled = all(c.tau is None for c in comparisons)
+    reference = comparisons[0].reference
     header = ["robot"] + ([] if pooled else ["tau"])
-    header += ["baseline", "n", "reference mean", "baseline mean", "improvement", "p", "better"]
+    header += ["baseline", "n", f"{reference} mean", "baseline mean", "improvement", "p", "better"]
     rows = []
     for c in comparisons:
         imp = _MISSING if not np.isfinite(c.improvement) else f"{100 * c.improvement:+.1f} %"
@@ -143,14 +241,17 @@ def format_significance(comparisons: Sequence[Comparison], digits: int = 3) -> s
 
 
 def format_gap_table(gaps: Sequence[GapClosed]) -> str:
-    """Markdown table of `gap_closed` values: rows robot x tau, columns methods."""
+    """Markdown table of `gap_closed` values: rows robot x tau (or robot alone when every row
+    is pooled over tau), columns methods."""
     if not gaps:
         return "_No gap can be computed._"
-    keys = sorted({(g.robot, g.tau) for g in gaps})
+    pooled = all(g.tau is None for g in gaps)
+    keys = sorted({(g.robot, -1 if g.tau is None else g.tau) for g in gaps})
     methods = sorted({g.method for g in gaps}, key=method_sort_key)
-    value = {(g.robot, g.tau, g.method): g.value for g in gaps}
+    value = {(g.robot, -1 if g.tau is None else g.tau, g.method): g.value for g in gaps}
     rows = [
-        [robot, str(tau), *(num(value.get((robot, tau, m), math.nan), 3) for m in methods)]
+        [robot, *([] if pooled else [str(tau)])]
+        + [num(value.get((robot, tau, m), math.nan), 3) for m in methods]
         for robot, tau in keys
     ]
-    return md_table(["robot", "tau", *methods], rows)
+    return md_table(["robot", *([] if pooled else ["tau"]), *methods], rows)

@@ -48,6 +48,14 @@ METRIC_KEYS = {
     "model_epoch": "epoch of the network in model.pt (the best-validation one) that the "
     "task's pictures, predictions and contributions use",
     "test_position_rmse_mm": "RMS position error (mm) on the test split at the best epoch",
+    "test_velocity_rmse_mm_s": "RMS velocity error (mm/s) on the test split at the best epoch",
+    "test_position_error": "test error (normalised MSE) of the position channels alone",
+    "test_velocity_error": "test error (normalised MSE) of the velocity channels alone",
+    "test_body_position_rmse_mm": "RMS position error (mm) after the best rigid rotation of "
+    "each test frame (body frame: strain cannot see a rigid rotation)",
+    "references": "predictors that are not networks, on the same splits and error: mean, "
+    "nn1_tau, nn1_all, ridge_tau -> {test_error, val_error, sensors, ...} "
+    "(see experiments.references)",
     "contributions": "(tau,) test error with sensor k of the placement switched off",
     "epochs": "number of epochs trained",
     "wall_s": "wall-clock seconds of the run",

@@ -451,6 +451,8 @@ def _finish(cfg, method, folder, task, model, learner, data, curves, wall, kept)
     else:
         metrics["model_epoch"] = len(phase) - 1
     metrics.update(task.finish(model, data, folder))
+    # Predictors that are not networks, on the same splits and error (`references`).
+    metrics["references"] = task.references(data, placement.indices)
     metrics["contributions"] = contributions(task, model, data, placement.indices)
     extra, arrays = method.results(learner)
     metrics.update(extra)

@@ -147,6 +147,22 @@ class GraspTask(LearningTask):
         """Write ``predictions.npz`` of the test split's outputs ``out``; the task metrics."""
         raise NotImplementedError
 
+    def references(self, data: TaskData, indices: list[int]) -> dict[str, dict]:
+        """The reference predictors (`softsense.experiments.references`) on the run's splits:
+        a grasp's features are its (T, 2 d) normalised readings per candidate -- the network's
+        input after ``frame_stride`` and ``reading_scale``, without the rest positions --
+        flattened over the sensors read; targets are the classes (error rate; ridge is a
+        ``RidgeClassifier``) or the standardised log10 E (MSE), as `error` scores them."""
+        from ..references import ReferenceProblem, evaluate
+
+        c = 2 * data.dim
+        features = {}
+        for k, v in data.points.items():  # (S, T, N, 3 d) -> (S, N, T * 2 d)
+            readings = v[..., :c].numpy().transpose(0, 2, 1, 3)
+            features[k] = readings.reshape(*readings.shape[:2], -1)
+        targets = {k: v.numpy() for k, v in data.targets.items()}
+        return evaluate(ReferenceProblem(features, targets, classify=self.classify), indices)
+
     # ------------------------------------------------------------------ report
 
     def body(self) -> np.ndarray:

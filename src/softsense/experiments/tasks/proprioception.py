@@ -40,7 +40,13 @@ class ProprioceptionTask(LearningTask):
         "lr": 1e-3,
         "reading_scale": "channel",
     }
-    metrics = ("test_position_rmse_mm",)
+    metrics = (
+        "test_position_rmse_mm",
+        "test_velocity_rmse_mm_s",
+        "test_position_error",
+        "test_velocity_error",
+        "test_body_position_rmse_mm",
+    )
     exportable = True
 
     def profiles(self) -> dict:
@@ -125,14 +131,15 @@ class ProprioceptionTask(LearningTask):
         return float(((recon - targets) ** 2).mean())
 
     def finish(self, model, data: TaskData, folder: Path) -> dict:
-        """Task metrics of the final network, and its task files."""
+        """Task metrics of the final network -- its test error split by channel
+        (`references.state_breakdown`, keys ``test_<key>``) --, and its task files."""
         import torch
 
         model.eval()
         d = data.dim
         with torch.no_grad():
             recon = model(data.points["test"])[0]
-        err = (recon - data.targets["test"])[..., :d].numpy() * data.info["position_std"]
+        breakdown = _breakdown(data, recon.numpy())
         np.savez(folder / "latent_traversal.npz", **latent_traversal(model, data))
         norm = data.info["target_norm"]
         np.savez(
@@ -153,7 +160,22 @@ class ProprioceptionTask(LearningTask):
                 "latent": int(model.latent),
             },
         )
-        return {"test_position_rmse_mm": float(np.sqrt((err**2).mean()) * 1000.0)}
+        return {f"test_{key}": value for key, value in breakdown.items()}
+
+    def references(self, data: TaskData, indices: list[int]) -> dict[str, dict]:
+        """The reference predictors (`softsense.experiments.references`) on the run's splits:
+        features are each frame's normalised readings (N, 2 d) without the rest positions,
+        targets the normalised body state flattened; each entry has the test split's
+        `references.state_breakdown`."""
+        from ..references import ReferenceProblem, evaluate
+
+        c = 2 * data.dim
+        problem = ReferenceProblem(
+            {k: v[..., :c].numpy() for k, v in data.points.items()},
+            {k: v.reshape(len(v), -1).numpy() for k, v in data.targets.items()},
+        )
+        shape = data.targets["test"].shape
+        return evaluate(problem, indices, lambda test: _breakdown(data, test.reshape(shape)))
 
     def report_section(self, problem: str, records: list[RunRecord], figs: Figures) -> list[str]:
         """The latent traversal (Fig. 4 right) of the reference method's run."""
@@ -175,6 +197,15 @@ class ProprioceptionTask(LearningTask):
             ),
             "",
         ]
+
+
+def _breakdown(data: TaskData, predicted: np.ndarray) -> dict[str, float]:
+    """`references.state_breakdown` of (F, N, 2 d) normalised test predictions."""
+    from ..references import state_breakdown
+
+    norm = data.info["target_norm"]
+    truth = data.targets["test"].numpy()
+    return state_breakdown(predicted, truth, norm.mean, norm.std, data.dim)
 
 
 def latent_traversal(model, data: TaskData) -> dict[str, np.ndarray]:

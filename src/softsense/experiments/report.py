@@ -354,6 +354,10 @@ def table_sections(records: list[RunRecord]) -> list[str]:
         lambda: format_table(records, HEADLINE_METRIC),
         note,
     )
+    lacking = [r for r in records if r.metric(HEADLINE_METRIC) is None]
+    if lacking:
+        names = ", ".join(f"`runs/{r.robot}/{r.method}/tau{r.tau}/seed{r.seed}`" for r in lacking)
+        md += [f"_{len(lacking)} finished run(s) recorded no `{HEADLINE_METRIC}`: {names}._", ""]
     if refs:
         md += _section(
             "Table I, reference predictors: each run's network beside the predictors fitted on "

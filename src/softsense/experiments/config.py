@@ -18,7 +18,7 @@ from typing import Any
 
 # The placement methods an experiment can compare (``learned`` is Algorithm 1): one registry,
 # `softsense.placement.methods`; re-exported here for the callers of `METHODS`.
-from ..placement.methods import LEARNED, MANUAL, METHODS
+from ..placement.methods import MANUAL, METHODS, make_method
 from .tasks import DEFAULT_TASK, TASKS
 
 __all__ = [
@@ -310,12 +310,13 @@ class RunConfig:
             raise ValueError("method 'manual' needs a placement JSON file (manual=...)")
         _check_numbers(self)
         _check_choices(self)
-        if self.method == LEARNED and self.epochs < 1:
+        fine_tunes = make_method(self.method, self.manual).fine_tunes
+        if fine_tunes and self.epochs < 1:
             raise ValueError(
-                f"epochs must be >= 1 for the learned method (it is scored on its fine-tuning "
-                f"epochs), got {self.epochs}"
+                f"epochs must be >= 1 for the {self.method} method (it is scored on its "
+                f"fine-tuning epochs), got {self.epochs}"
             )
-        if self.method != LEARNED and self.fixed_epochs < 1:
+        if not fine_tunes and self.fixed_epochs < 1:
             raise ValueError(
                 "a fixed placement trains warmup_epochs + max_sparsify_epochs + epochs epochs; "
                 f"they add up to {self.fixed_epochs}, need >= 1"

@@ -35,12 +35,18 @@ global generator, and scoring (eval mode) draws nothing, so it needs no save and
 A `CoLearner` has a ``state_dict`` (model, optimiser, phase, logs and its generator's state),
 so an interrupted training resumes at the next epoch and ends with the numbers of an
 uninterrupted one.
+
+Two ablations of Algorithm 1 are `CoLearner` subclasses with other phase rules (the methods
+``greedy_only`` and ``learned_retrain`` of `softsense.placement.methods`):
+`RandomMaskLearner` trains the network on random masks (`random_mask`) and selects the tau
+sensors greedily from the empty set (`greedy_add`); `RetrainLearner` runs Algorithm 1 to its
+rounding, then trains the model's initial weights again on that placement.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -158,7 +164,22 @@ def greedy_round(
     if mask.sum() >= tau:
         return round_to_budget(theta, tau)
     padded = int(tau - mask.sum().item())
-    for _ in range(padded):
+    return greedy_add(mask, theta, tau, score, pool), padded
+
+
+def greedy_add(
+    mask: torch.Tensor,
+    theta: torch.Tensor,
+    tau: int,
+    score: Callable[[torch.Tensor], float],
+    pool: int = 0,
+) -> torch.Tensor:
+    """Greedy forward selection: add to the (N,) 0/1 ``mask`` (fewer than tau on; not changed)
+    the candidate that minimises ``score(mask)``, one at a time, until tau are on. Candidates
+    are tried in descending (N,) ``theta`` order, ties keeping the earlier one; ``pool`` > 0
+    tries only the ``pool`` most probable unselected ones. Returns the new (N,) mask."""
+    mask = mask.clone()
+    for _ in range(int(tau - mask.sum().item())):
         order = torch.argsort(theta.masked_fill(mask > 0, -1.0), descending=True, stable=True)
         free = order[: len(order) - int(mask.sum().item())]  # the unselected, by theta
         candidates = free[:pool] if pool > 0 else free
@@ -170,7 +191,7 @@ def greedy_round(
             if value < best_score:  # ties keep the more probable candidate (theta order)
                 best, best_score = c, value
         mask[best] = 1.0
-    return mask, padded
+    return mask
 
 
 class CoLearner:
@@ -214,13 +235,7 @@ class CoLearner:
             )
         self.generator = torch.Generator().manual_seed(int(config.seed))
         share_generator(model, self.generator)
-        others = [p for p in model.parameters() if p is not select.logits]
-        self.opt = torch.optim.Adam(
-            [
-                {"params": others, "lr": config.lr},
-                {"params": [select.logits], "lr": config.logit_lr or config.lr},
-            ]
-        )
+        self.opt = self._optimiser()
         self.thetas: list[np.ndarray] = []
         self.losses: list[float] = []
         self.phases: list[int] = []
@@ -238,6 +253,17 @@ class CoLearner:
         else:
             self.phase = "sparsify"
         self._apply_phase()
+
+    def _optimiser(self) -> torch.optim.Adam:
+        """A fresh Adam: the task network at ``lr``, the selection logits W at ``logit_lr``."""
+        logits, cfg = self.model.select.logits, self.config
+        others = [p for p in self.model.parameters() if p is not logits]
+        return torch.optim.Adam(
+            [
+                {"params": others, "lr": cfg.lr},
+                {"params": [logits], "lr": cfg.logit_lr or cfg.lr},
+            ]
+        )
 
     # -- phases -------------------------------------------------------------------------
     def _apply_phase(self) -> None:
@@ -286,6 +312,12 @@ class CoLearner:
         sel = self.model.select
         # Logged before a phase change, so the last phase-1 entry is theta itself.
         self.thetas.append((sel.fixed_mask if sel.fixed else theta).cpu().numpy().copy())
+        self._advance(theta)
+        self._apply_phase()
+        return mean
+
+    def _advance(self, theta: torch.Tensor) -> None:
+        """Algorithm 1's rules after an epoch: (N,) ``theta`` is the epoch's last."""
         cfg = self.config
         if self.phase == "warmup":
             if len(self.losses) >= cfg.warmup_epochs:
@@ -296,13 +328,21 @@ class CoLearner:
                 self.converged = True
             if self.converged or self.phase1_epochs >= cfg.max_sparsify_epochs:
                 self._fix()
-                self.phase = "finetune" if cfg.finetune_epochs > 0 else "done"
+                self._start_finetune()
         else:
             self.finetuned += 1
             if self.finetuned >= cfg.finetune_epochs:
                 self.phase = "done"
-        self._apply_phase()
-        return mean
+
+    def _start_finetune(self) -> None:
+        """Phase 2 starts (the placement was just fixed)."""
+        self.phase = "finetune" if self.config.finetune_epochs > 0 else "done"
+
+    @property
+    def phase1_rounded(self) -> int:
+        """How many of the tau sensors phase 1 placed (its rounding): tau minus the ones
+        added to reach tau (by theta or greedily, ``padded``)."""
+        return int(self.config.budget - self.padded)
 
     # -- results and resume -------------------------------------------------------------
     def placement(self, robot: str = "", strategy: str = "learned") -> Placement:
@@ -358,6 +398,156 @@ class CoLearner:
         self.phase1_epochs, self.converged, self.padded, self.finetuned = state["counters"]
         self.generator.set_state(state["rng"])
         self._apply_phase()
+
+
+def random_mask(n: int, tau: int, generator: torch.Generator) -> torch.Tensor:
+    """(N,) 0/1 mask of k candidates drawn uniformly without replacement, the size k
+    log-uniform in [tau, N] (P(k) proportional to log((k + 1) / k)); two draws from
+    ``generator`` (the size, then a permutation of the candidates).
+
+    Why log-uniform, not uniform in [tau, N] or Bernoulli(p) with p ~ U(tau/N, 1): the
+    network is scored and fine-tuned on masks of tau sensors (greedy selection reads masks of
+    1 to tau), and a uniform size puts almost every mask far above that (N = 400, tau = 5:
+    P(k <= 20) = 4 %); a log-uniform size gives every octave of sizes the same weight
+    (P(k <= 20) = 32 %), as Algorithm 1's phase 1 sweeps sum(theta) from N init_theta down to
+    tau."""
+    lo, hi = np.log(tau), np.log(n + 1)
+    u = float(torch.rand((), generator=generator, dtype=torch.float64))
+    k = min(max(int(np.floor(np.exp(lo + u * (hi - lo)))), tau), n)
+    mask = torch.zeros(n)
+    mask[torch.randperm(n, generator=generator)[:k]] = 1.0
+    return mask
+
+
+class RandomMaskLearner(CoLearner):
+    """The ``greedy_only`` ablation: no selection layer learning, greedy selection instead.
+
+    The task network trains ``warmup_epochs + max_sparsify_epochs`` epochs (the most
+    Algorithm 1's phases 0 and 1 may train; logged as ``warmup``: W stays at its initial
+    value and there is no sparsity loss), each minibatch reading a fresh `random_mask` drawn
+    from ``generator``; then tau sensors are chosen by greedy forward selection from the empty
+    set (`greedy_add`, every candidate tried, ties to the lower index: with no theta there is
+    no pool to rank), scored by ``score(mask)`` as greedy rounding is; then phase 2 fine-tunes
+    for ``finetune_epochs`` as Algorithm 1 does. ``padded`` is tau: every sensor was added.
+
+    Args: as `CoLearner`; ``score`` is required.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        task_loss: Callable[[nn.Module, object], torch.Tensor],
+        config: CoLearningConfig,
+        score: Callable[[torch.Tensor], float] | None = None,
+    ) -> None:
+        if score is None:
+            raise ValueError("greedy selection needs a score(mask) function")
+        super().__init__(model, task_loss, config, score=score)
+        #: Epochs on random masks before the greedy selection.
+        self.random_epochs = config.warmup_epochs + config.max_sparsify_epochs
+        if self.random_epochs > 0:
+            self.phase = "warmup"
+        else:
+            self._fix()
+            self._start_finetune()
+        self._apply_phase()
+
+    def epoch(self, batches: Iterable) -> float:
+        if self.phase == "warmup":
+            batches = self._with_random_masks(batches)
+        return super().epoch(batches)
+
+    def _with_random_masks(self, batches: Iterable):
+        """``batches``, each read with a fresh random mask; afterwards the selection layer is
+        free again (nothing fixed, so checkpoints and eval see W as it is)."""
+        select = self.model.select
+        try:
+            for batch in batches:
+                select.fix(random_mask(self.n, self.config.budget, self.generator))
+                yield batch
+        finally:
+            select.fixed = False
+            select.fixed_mask.zero_()
+
+    def _advance(self, theta: torch.Tensor) -> None:
+        if self.phase == "warmup":
+            if len(self.losses) >= self.random_epochs:
+                self._fix()
+                self._start_finetune()
+        else:
+            super()._advance(theta)
+
+    def _fix(self) -> None:
+        empty = torch.zeros(self.n)
+        mask = greedy_add(empty, torch.zeros(self.n), self.config.budget, self.score)
+        self.padded = self.config.budget
+        self.model.train()
+        self.model.select.fix(mask)
+
+
+class RetrainLearner(CoLearner):
+    """The ``learned_retrain`` ablation: Algorithm 1's placement, then a fresh network.
+
+    Phases 0 and 1 and the rounding are Algorithm 1's (a `CoLearner` of the same model,
+    config and seed fixes the same placement). Then, instead of Algorithm 1's fine-tuning
+    (which cannot change the placement), the network is reset to the weights it had when it
+    was given to the learner (the run's fresh, seeded network: `initial`), the generator is
+    re-seeded with ``config.seed`` and the optimiser is made anew, and that network trains on
+    the fixed placement for ``retrain_epochs`` (phase ``finetune``) -- the training a fixed
+    placement gets, so the retrained numbers are those of a fixed-placement run of that
+    placement.
+
+    Args: as `CoLearner`; ``retrain_epochs``: the epochs of the retraining (a fixed
+    placement's, `CoLearningConfig.max_epochs`).
+
+    Attributes:
+        algorithm1: the `CoLearningConfig` of the Algorithm 1 part (``config`` as given).
+        initial: the model's state dict when it was given (tensors copied), None once the
+            retraining has started; part of `state_dict` until then.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        task_loss: Callable[[nn.Module, object], torch.Tensor],
+        config: CoLearningConfig,
+        retrain_epochs: int,
+        score: Callable[[torch.Tensor], float] | None = None,
+    ) -> None:
+        if retrain_epochs < 1:
+            raise ValueError(f"retrain_epochs must be >= 1, got {retrain_epochs}")
+        self.algorithm1 = config
+        self.initial: dict | None = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        super().__init__(
+            model, task_loss, replace(config, finetune_epochs=retrain_epochs), score=score
+        )
+
+    @property
+    def retrain_epochs(self) -> int:
+        return self.config.finetune_epochs
+
+    def _start_finetune(self) -> None:
+        select = self.model.select
+        mask = select.fixed_mask.clone()
+        self.model.load_state_dict(self.initial)
+        select.fix(mask)
+        self.generator.manual_seed(int(self.config.seed))
+        self.opt = self._optimiser()
+        self.initial = None
+        super()._start_finetune()
+
+    def state_dict(self) -> dict:
+        state = super().state_dict()
+        if self.initial is not None:
+            state["initial"] = self.initial
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        if "initial" in state:
+            self.initial = dict(state["initial"])
+        elif self.phase in ("finetune", "done"):
+            self.initial = None
 
 
 def co_learn(

@@ -166,15 +166,16 @@ def fit_ridge(
     if not alphas:
         raise ValueError("fit_ridge needs at least one alpha")
     cls = RidgeClassifier if problem.classify else Ridge
+    chosen = _indices(indices)
+    reader = FittedReference(chosen, None)
+    x_train = reader.inputs(problem.features["train"]).astype(np.float64)
+    x_val = reader.inputs(problem.features["val"]).astype(np.float64)
     best: tuple[float, FittedReference] | None = None
     for alpha in sorted(alphas, reverse=True):  # the first of equal errors: the largest alpha
-        ref = FittedReference(_indices(indices), cls(alpha=alpha), float(alpha))
-        ref.estimator.fit(
-            ref.inputs(problem.features["train"]).astype(np.float64), problem.targets["train"]
-        )
-        val = ref.error(problem, "val")
+        estimator = cls(alpha=alpha).fit(x_train, problem.targets["train"])
+        val = problem.error(estimator.predict(x_val), problem.targets["val"])
         if best is None or val < best[0]:
-            best = (val, ref)
+            best = (val, FittedReference(chosen, estimator, float(alpha)))
     return best[1]
 
 

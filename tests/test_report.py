@@ -308,6 +308,9 @@ def test_write_report(grid):
     p = sps.ttest_rel(VALUES["arm2d"]["learned"], VALUES["arm2d"]["random"]).pvalue
     assert f"{p:.2e}" in md or f"{p:.3f}" in md
     assert "2 unfinished (ignored)" in md
+    # Issue 17: one definition of improvement, written above the tables that use it.
+    assert "improvement = (mean baseline - mean learned) / mean baseline" in md
+    assert "## Gap closed, all budgets pooled per robot" in md
     # biped2d has neither theta nor a traversal: one-line notes instead of figures.
     assert "_No learned run of biped2d saved theta._" in md
     assert "_No learned run of biped2d wrote a latent traversal._" in md

@@ -35,8 +35,9 @@ def add_parsers(sub) -> None:
         "on every placement method x budget x seed (and the full sensor set once per seed as "
         "the reference), writing one folder per run under OUT/runs. "
         "Finished runs are skipped and unfinished ones resume, so rerunning the same command "
-        "after an interruption continues the grid. Ends by writing OUT/report.md and "
-        "printing the Table I-style table.",
+        "after an interruption continues the grid. Ends by writing OUT/archive/ (every "
+        "finished run's metrics: runs.csv and grid.json, small enough to commit) and "
+        "OUT/report.md, and printing the Table I-style table.",
     )
     p.add_argument("--robots", nargs="+", default=["elephant2d"], help="library robots")
     p.add_argument("--budgets", nargs="+", type=POSITIVE, default=[4, 5, 6], help="tau values")

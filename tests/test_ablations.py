@@ -128,11 +128,16 @@ def test_learned_retrain_keeps_learneds_placement_and_trains_it_as_a_fixed_place
     # The retraining is the fresh network trained on that placement as a manual file would
     # be: the same numbers epoch for epoch, and the same headline.
     manual_metrics, _, manual_curves, _ = runs["manual-of-learned"]
-    for key in ("train_loss", "train_error", "val_error", "test_error"):
+    assert set(curves) == set(manual_curves)
+    for key in set(curves) - {"phase"}:
         assert curves[key][k:] == manual_curves[key], key
-    for key in ("test_error_at_best_val", "best_val_error", "min_test_error", "final_test_error"):
+    shifted = {"best_epoch", "model_epoch", "epochs"}  # counted from the run's first epoch
+    common = (set(metrics) & set(manual_metrics)) - shifted - {"wall_s"}
+    assert {"test_error_at_best_val", "best_val_error", "contributions"} <= common
+    for key in common:
         assert metrics[key] == manual_metrics[key], key
-    assert metrics["best_epoch"] == manual_metrics["best_epoch"] + k
+    for key in shifted:
+        assert metrics[key] == manual_metrics[key] + k, key
 
 
 # ----------------------------------------------------------------------------- learners

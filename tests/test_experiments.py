@@ -43,9 +43,15 @@ def test_learned_run_writes_its_folder_and_scores_only_the_fixed_placement(motio
     phase = np.array(curves["phase"])
     assert phase[0] == 0 and (phase == 2).sum() == 4  # warm-up ... 4 fine-tuning epochs
     fixed = np.nonzero(phase == 2)[0]
-    test = np.array(curves["test_error"])
-    assert metrics["min_test_error"] == pytest.approx(test[fixed].min())
+    # the test split is locked: no test error per epoch, and no minimum over epochs of it
+    assert set(curves) == {"train_loss", "train_error", "val_error", "phase"}
+    assert "min_test_error" not in metrics
     assert metrics["best_epoch"] in fixed  # never an epoch that read more than tau sensors
+    val = np.array(curves["val_error"])
+    assert metrics["best_epoch"] == fixed[np.argmin(val[fixed])]
+    # smoke's 2 restarts are too few to split by restart: by trajectory, and it says so
+    assert metrics["split_unit"] == "trajectory" and metrics["split_train_size"] == 2
+    assert len(metrics["split_val"]) == len(metrics["split_test"]) == 1
     assert len(metrics["contributions"]) == 3
     theta = np.load(folder / "theta.npy")
     assert theta.shape == (len(phase), 32)
@@ -77,7 +83,7 @@ def test_a_run_keeps_the_network_of_its_best_validation_epoch(motion_store, tmp_
     metrics = train_run(cfg, tmp_path / "run")
     assert metrics["model_epoch"] == metrics["best_epoch"] < metrics["epochs"] - 1
     task = make_task(cfg.task)
-    data = task.load(cfg)
+    data = task.load_test(cfg, task.load(cfg))
     model = task.build(cfg, data, 0.0)
     model.load_state_dict(torch.load(tmp_path / "run" / "model.pt", weights_only=True))
     model.select.fix(model.select.fixed_mask.clone())
@@ -192,7 +198,8 @@ def test_noise_is_fresh_in_training_and_fixed_for_scoring(motion_store, tmp_path
 
     cfg = _cfg(motion_store, "random", noise=0.01)
     data = load_task_data(cfg)
-    clean = data.points["test"]
+    assert "test" not in data.points  # locked until the run has trained
+    clean = data.points["val"]
     a, b = _noisy(clean, cfg), _noisy(clean, cfg)
     d = clean.shape[-1] // 3
     diff = (a - clean)[..., : 2 * d]

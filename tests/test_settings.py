@@ -26,11 +26,12 @@ from softsense.experiments.tasks import TASKS
 from softsense.experiments.validation import validate_grid
 
 IDENTITY = ("robot", "method", "budget", "seed", "data", "task", "manual")
-# The RunConfig fields after the identity, in the order config.json has always had them.
+# The RunConfig fields after the identity, in the order config.json has always had them
+# (issue 17's split settings appended).
 SETTINGS_ORDER = (
     "epochs", "warmup_epochs", "max_sparsify_epochs", "w_s", "w_s_growth", "logit_lr",
     "estimator", "init_theta", "batch_size", "lr", "w_r", "latent", "split_seed", "noise",
-    "rounding", "greedy_pool", "frame_stride", "reading_scale",
+    "rounding", "greedy_pool", "frame_stride", "reading_scale", "split_unit", "train_restarts",
 )  # fmt: skip
 # What `softsense experiment` passed as GridConfig.run before the flags were generated.
 OLD_CLI_RUN = {
@@ -109,7 +110,8 @@ def test_the_flags_choices_are_the_lists_the_runs_check():
 
 def test_defaults_are_defined_once_in_run_settings():
     """RunConfig's field defaults are RunSettings' (added from it, not written twice); a None
-    default means the task's default (`LearningTask.defaults`), filled in by RunConfig."""
+    default means the task's default (`LearningTask.defaults`), filled in by RunConfig --
+    except split_seed, whose None means the run's own seed and stays None."""
     config_defaults = {f.name: f.default for f in fields(RunConfig)}
     for f in fields(RunSettings):
         assert config_defaults[f.name] == f.default, f.name
@@ -118,6 +120,9 @@ def test_defaults_are_defined_once_in_run_settings():
         robot = task.robot or "arm2d"
         cfg = RunConfig(robot=robot, method="learned", budget=3, seed=0, data="", task=name)
         for f in fields(RunSettings):
+            if f.name == "split_seed":
+                assert f.name not in task.defaults and cfg.split_seed is None, name
+                continue
             expected = task.defaults[f.name] if f.default is None else f.default
             assert getattr(cfg, f.name) == expected, (name, f.name)
         assert cfg.settings() == RunSettings(**{k: getattr(cfg, k) for k in RUN_SETTINGS})

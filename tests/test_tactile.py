@@ -70,8 +70,10 @@ def test_frame_stride_keeps_every_kth_frame_ending_with_the_last(grasp_stores):
         reading_scale="channel",
     )  # fmt: skip
     cfg = RunConfig(**base, data=grasp_stores["grasp-shape"])
-    full = make_task(cfg.task).load(cfg)
-    strided = make_task(cfg.task).load(RunConfig(**base, data=cfg.data, frame_stride=3))
+    task = make_task(cfg.task)
+    full = task.load_test(cfg, task.load(cfg))
+    cfg_strided = RunConfig(**base, data=cfg.data, frame_stride=3)
+    strided = task.load_test(cfg_strided, task.load(cfg_strided))
     for split in ("train", "test"):
         a, b = full.points[split], strided.points[split]
         frames = a.shape[1]
@@ -87,8 +89,10 @@ def test_per_sensor_scaling_standardises_each_candidate_with_training_statistics
     base = dict(robot="gripper2d", method="random", budget=5, seed=0, task="grasp-stiffness")
     cfg = RunConfig(**base, data=grasp_stores["grasp-stiffness"])
     assert cfg.reading_scale == "sensor"  # the tactile tasks' default
-    by_sensor = make_task(cfg.task).load(cfg)
-    by_channel = make_task(cfg.task).load(RunConfig(**base, data=cfg.data, reading_scale="channel"))
+    task = make_task(cfg.task)
+    by_sensor = task.load_test(cfg, task.load(cfg))
+    cfg_channel = RunConfig(**base, data=cfg.data, reading_scale="channel")
+    by_channel = task.load_test(cfg_channel, task.load(cfg_channel))
     c = 4  # strain and strain rate, 2D
     train = by_sensor.points["train"][..., :c]
     torch.testing.assert_close(

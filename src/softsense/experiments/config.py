@@ -34,6 +34,9 @@ __all__ = [
 
 #: How the network's input readings are standardised (`RunConfig.reading_scale`).
 READING_SCALES = ("channel", "sensor")
+#: What a motion store is split by (`RunConfig.split_unit`; the names of
+#: ``softsense.data.torch_datasets.SPLIT_UNITS``, which needs torch; a test keeps them equal).
+SPLIT_UNITS = ("auto", "restart", "trajectory")
 #: How Algorithm 1 completes a rounding (the names of ``softsense.placement.learned.ROUNDINGS``,
 #: which needs torch; a test keeps them equal).
 ROUNDINGS = ("greedy", "theta")
@@ -47,8 +50,10 @@ def _is_int(x: object) -> bool:
 class Range:
     """The values a number setting may take: ``kind`` (int or float) from ``lo`` (excluded if
     ``lo_open``) up to ``hi`` (None: unbounded; excluded if ``hi_open``); floats must be
-    finite. ``what`` says what the number is (in the message). `RunConfig` refuses a value
-    out of range with `message`; the CLI checks the same range while parsing."""
+    finite. ``what`` says what the number is (in the message); ``optional``: None is allowed
+    too (it means something of its own, e.g. ``split_seed`` None = the run's seed).
+    `RunConfig` refuses a value out of range with `message`; the CLI checks the same range
+    while parsing."""
 
     kind: type
     lo: float
@@ -56,9 +61,13 @@ class Range:
     hi: float | None = None
     hi_open: bool = False
     what: str = ""
+    optional: bool = False
 
     def admits(self, value: object) -> bool:
-        """Whether ``value`` is a number of this kind in range (True/False are not numbers)."""
+        """Whether ``value`` is a number of this kind in range (True/False are not numbers),
+        or None where the range is ``optional``."""
+        if value is None and self.optional:
+            return True
         if self.kind is int:
             number = _is_int(value)
         else:
@@ -143,6 +152,11 @@ class RunSettings:
       variance) still see the per-channel readings, where the sensors' sizes differ.
     - noise: training minibatches get fresh noise every step; the validation and test noise
       is drawn once per run (seeded), so every epoch is scored on the same readings.
+    - split_unit, split_seed: a motion store's trajectories are the Adam iterations of a few
+      restarts, one optimiser step apart; split by trajectory, every test rollout had a
+      training rollout of its own restart next to it, and copying that neighbour scored
+      better than some trained networks (issue 17). A store with at least 6 restarts is
+      therefore split by restart, drawn from the run's seed, so 5 seeds hold out 5 sets.
     """
 
     epochs: int | None = setting(
@@ -206,11 +220,13 @@ class RunSettings:
         bounds=_floats(0.0, "weight of the KL term"),
     )
     latent: int = setting(8, "VAE latent size (paper: 8)", bounds=_ints(1))
-    split_seed: int = setting(
-        0,
-        "seed of the split of trajectories into train/val/test (70/15/15), the same for every "
-        "seed and method (a paired design)",
-        bounds=_ints(0),
+    split_seed: int | None = setting(
+        None,
+        "seed of the split into train/val/test (70/15/15; None: the run's seed, so every seed "
+        "holds out other restarts and every method of one seed shares them: a paired design)",
+        bounds=Range(int, 0, optional=True),
+        cli_help="seed of the split into train/val/test (70/15/15); default: the run's seed, "
+        "so every seed holds out other restarts and every method of a seed shares them",
     )
     noise: float = setting(
         0.0,
@@ -249,6 +265,18 @@ class RunSettings:
         "own (task default: channel for proprioception, sensor for the tactile tasks; "
         "sensor is tactile-only)",
     )
+    split_unit: str = setting(
+        "auto",
+        "what a motion store's train/val/test split keeps apart: auto (restarts with at least "
+        "6 restarts, else trajectories), restart or trajectory; grasps are split by item",
+        choices=SPLIT_UNITS,
+    )
+    train_restarts: int = setting(
+        0,
+        "train on the first k training restarts of the split only (0: all; a learning curve; "
+        "needs a split by restart)",
+        bounds=_ints(0),
+    )
 
 
 #: The `RunSettings` field names, in order (the settings a grid shares).
@@ -278,8 +306,9 @@ class RunConfig:
         method: one of `METHODS`.
         budget: tau, the number of sensors (ignored by ``full``, which uses all N).
         seed: seeds the network initialisation, the mask sampling, minibatch order and the
-            ``random`` placement; the train/val/test split is fixed by ``split_seed`` so that
-            every seed and method is scored on the same test trajectories (a paired design).
+            ``random`` placement, and the train/val/test split unless ``split_seed`` is set:
+            every seed holds out other restarts, every method of one seed the same ones (a
+            paired design).
         data: path of the dataset store (``softsense data generate``): motion for
             proprioception, grasp-shape / grasp-stiffness for the tactile tasks.
         task: a registered task (`tasks.TASKS`: ``proprioception``, ``grasp-shape``,
@@ -405,7 +434,8 @@ def _check_numbers(cfg: RunConfig) -> None:
 
 def _check_choices(cfg: RunConfig) -> None:
     """ValueError for an unknown estimator or rounding (imported here: they live with the
-    models and placement, which need torch)."""
+    models and placement, which need torch), an unknown split_unit, or train_restarts with a
+    split by trajectory."""
     from ..models import ESTIMATORS
     from ..placement.learned import ROUNDINGS
 
@@ -413,3 +443,11 @@ def _check_choices(cfg: RunConfig) -> None:
         raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {cfg.estimator!r}")
     if cfg.rounding not in ROUNDINGS:
         raise ValueError(f"rounding must be one of {', '.join(ROUNDINGS)}, got {cfg.rounding!r}")
+    if cfg.split_unit not in SPLIT_UNITS:
+        raise ValueError(
+            f"split_unit must be one of {', '.join(SPLIT_UNITS)}, got {cfg.split_unit!r}"
+        )
+    if cfg.train_restarts and cfg.split_unit == "trajectory":
+        raise ValueError(
+            "train_restarts needs a split by restart; use split_unit 'auto' or 'restart' with it"
+        )

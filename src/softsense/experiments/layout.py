@@ -6,9 +6,10 @@ folders alone (no model needs to be reloaded) and a finished run is never redone
 =========================  ==============================================================
 ``config.json``            the `RunConfig` of the run (everything needed to reproduce it)
 ``placement.json``         the `Placement` the method chose (indices into the candidates)
-``curves.json``            per epoch: ``train_loss``, ``train_error``, ``val_error``,
-                           ``test_error`` (floats) and ``phase`` (0 warm-up, 1 sparsify,
-                           2 fine-tune / fixed placement)
+``curves.json``            per epoch: ``train_loss``, ``train_error``, ``val_error``
+                           (floats) and ``phase`` (0 warm-up, 1 sparsify, 2 fine-tune /
+                           fixed placement); no test error: the test split is read once,
+                           after training (``experiments.train``)
 ``theta.npy``              (epochs, N) float32 selection probabilities (learned method only)
 ``latent_traversal.npz``   ``positions`` (latent_dim, steps, N_t, d) decoded target particle
                            positions in m (placed at the rest pose's centre) for one-hot
@@ -39,12 +40,12 @@ from pathlib import Path
 
 #: Keys of ``metrics.json``.
 METRIC_KEYS = {
-    "min_test_error": "the paper's metric: minimum test error over all epochs",
-    "test_error_at_best_val": "headline: test error at the epoch with the lowest validation error",
+    "test_error_at_best_val": "headline: test error of the network of the epoch with the "
+    "lowest validation error (the test split is read once, after training)",
     "best_val_error": "lowest validation error",
     "best_epoch": "epoch (0-based) of the lowest validation error",
     "train_error": "training error at the best-validation epoch",
-    "final_test_error": "test error after the last epoch",
+    "final_test_error": "test error of the last epoch's network",
     "model_epoch": "epoch of the network in model.pt (the best-validation one) that the "
     "task's pictures, predictions and contributions use",
     "test_position_rmse_mm": "RMS position error (mm) on the test split at the best epoch",
@@ -57,6 +58,12 @@ METRIC_KEYS = {
     "nn1_tau, nn1_all, ridge_tau -> {test_error, val_error, sensors, ...} "
     "(see experiments.references)",
     "contributions": "(tau,) test error with sensor k of the placement switched off",
+    "split_unit": "what the splits keep apart: restart (motion, disjoint restarts), trajectory "
+    "(a motion store with too few restarts: a test rollout can be one optimiser step from a "
+    "training rollout of its restart) or item (grasps, each its own simulation)",
+    "split_val": "the validation split's restarts (split_unit restart) or item indices, sorted",
+    "split_test": "the test split's restarts (split_unit restart) or item indices, sorted",
+    "split_train_size": "training restarts (or items) used (train_restarts, else all drawn)",
     "epochs": "number of epochs trained",
     "wall_s": "wall-clock seconds of the run",
 }

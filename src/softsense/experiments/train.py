@@ -19,20 +19,25 @@ scratch.
 Randomness: the network is initialised from a generator seeded with ``RunConfig.seed``
 (`softsense.models.drawing_from`), and every draw of training -- the minibatch order, the read
 noise, the selection layer's and the VAE's samples -- comes from the run's `CoLearner`'s
-generator (seeded with the same seed, saved in the checkpoint); the validation and test noise
-from its own generator (``10_000 + seed``). torch's global generator is neither read nor
-changed, so a run's numbers do not depend on what ran before it in the process.
+generator (seeded with the same seed, saved in the checkpoint); the validation noise from its
+own generator (``10_000 + seed``), the test noise from another (``20_000 + seed``). torch's
+global generator is neither read nor changed, so a run's numbers do not depend on what ran
+before it in the process.
 
-Errors are computed in eval mode (deterministic mask, latent mean) on every split after every
-epoch; they draw no random numbers. For the learned method, the scores -- best validation
-epoch, minimum test error -- only count epochs after the placement is fixed: before that the
-network reads more than tau sensors.
+The test split is locked: `LearningTask.load` hands training only the training and
+validation splits (`TaskData`), so nothing that trains or chooses -- the normalisers, every
+placement strategy (`placement_data`), greedy rounding (`_training_score`), the best epoch --
+can read the test split. Errors are computed in eval mode (deterministic mask, latent mean)
+on the training and validation splits after every epoch; they draw no random numbers. For
+the learned method, the best validation epoch only counts epochs after the placement is
+fixed: before that the network reads more than tau sensors.
 
-The network a run keeps (``model.pt``, and everything computed from it: the task's pictures
-and predictions, the sensor contributions, an export) is the one of the best-validation epoch,
-the epoch whose test error is the headline ``test_error_at_best_val`` -- early stopping on the
-validation split. The last epoch's network is kept only as ``final_test_error``: a fixed
-placement trains as long as a learned run may, often long past its best epoch.
+The test split is read once, when training is over (`LearningTask.load_test`), and scores two
+networks: the one of the best-validation epoch (early stopping on the validation split), whose
+test error is the headline ``test_error_at_best_val``, and the last epoch's
+(``final_test_error``: a fixed placement trains as long as a learned run may, often long past
+its best epoch). The run keeps the best-validation network (``model.pt``, and everything
+computed from it: the task's pictures and predictions, the sensor contributions, an export).
 """
 
 from __future__ import annotations
@@ -69,6 +74,8 @@ __all__ = [
 
 #: What `train_run` does with a checkpoint it cannot read: raise, or keep it aside and retrain.
 BAD_CHECKPOINT = ("raise", "retrain")
+#: The per-epoch lists of ``curves.json`` (`layout`); no test error: the test split is locked.
+CURVES = ("train_loss", "train_error", "val_error", "phase")
 
 
 class CheckpointError(ValueError):
@@ -78,12 +85,14 @@ class CheckpointError(ValueError):
 
 
 def load_task_data(cfg: RunConfig) -> TaskData:
-    """The run's data, split by trajectory with ``cfg.split_seed``."""
+    """The run's training and validation data (`LearningTask.load`: split by restart or
+    trajectory, drawn with ``cfg.split_seed`` or else the run's seed); no test split."""
     return make_task(cfg.task).load(cfg)
 
 
 def placement_data(cfg: RunConfig, data: TaskData) -> PlacementData:
     """What a fixed strategy may look at: the training split's readings and the candidates."""
+    _check_locked(data)
     return PlacementData(readings=data.readings_train, rest_positions=data.rest, robot=cfg.robot)
 
 
@@ -128,12 +137,22 @@ def train_run(
         bar.close()
 
 
+def _check_locked(data: TaskData) -> None:
+    """Refuse data that holds the test split where only training and validation may be seen."""
+    if "test" in data.points or "test" in data.targets:
+        raise ValueError(
+            "the test split is locked until training ends; pass data without it "
+            "(TaskData.without_split('test'))"
+        )
+
+
 def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dict | None:
     bar.phase("loading data")
     task = make_task(cfg.task)
-    data = task.load(cfg)
+    data = task.load(cfg)  # training and validation only: the test split is locked
+    _check_locked(data)
     if cfg.noise > 0:
-        _noisy_eval_splits(data, cfg)
+        _noisy_eval_split(data, "val", cfg)
     ckpt = folder / "checkpoint.pt"
     state = None
     if ckpt.exists():
@@ -142,14 +161,16 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
     method = make_method(cfg.method, cfg.manual)
     bar.phase(method.preparing)
     model, learner = _build(cfg, method, task, data, bar)
-    curves = {k: [] for k in ("train_loss", "train_error", "val_error", "test_error", "phase")}
+    curves = {k: [] for k in CURVES}
     start = time.perf_counter()
     elapsed = 0.0
     best: dict | None = None  # {"epoch", "val", "model"} of the best-validation scored epoch
     if state is not None:
         try:
             learner.load_state_dict(_learner_state_from_checkpoint(state["learner"]))
-            curves, elapsed, best = state["curves"], float(state["elapsed"]), state.get("best")
+            curves, elapsed, best = state["curves"], float(state["elapsed"]), state["best"]
+            if set(curves) != set(CURVES):  # e.g. one with test errors, before the lock
+                raise KeyError(f"curves {sorted(curves)}, not {sorted(CURVES)}")
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as err:
             problem = f"does not fit this run ({type(err).__name__}: {one_line(err, limit=300)})"
             _bad_checkpoint(ckpt, problem, bad_checkpoint)
@@ -174,7 +195,7 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
         loss = learner.epoch(bar.batches(batches, phase))
         curves["train_loss"].append(loss)
         curves["phase"].append({"warmup": 0, "sparsify": 1}.get(phase, 2))
-        for split in ("train", "val", "test"):
+        for split in ("train", "val"):  # never the test split (read once, in `_finish`)
             curves[f"{split}_error"].append(
                 task.error(model, data.points[split], data.targets[split])
             )
@@ -194,6 +215,14 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
     bar.phase("scoring")
     wall = elapsed + time.perf_counter() - start
     return _finish(cfg, method, folder, task, model, learner, data, curves, wall, best)
+
+
+def _scored_data(cfg: RunConfig, task, data: TaskData) -> TaskData:
+    """``data`` with the test split, read now that training is over (the run's test noise)."""
+    scored = task.load_test(cfg, data)
+    if cfg.noise > 0:
+        _noisy_eval_split(scored, "test", cfg)
+    return scored
 
 
 def _build(
@@ -372,11 +401,15 @@ class _Progress:
 def _better(best: dict | None, curves: dict, model: torch.nn.Module) -> dict | None:
     """``best`` updated with the epoch just logged in ``curves``: kept if it is scored (trained
     with the final placement, phase 2) and its validation error is strictly lower -- the first
-    minimum, as `numpy.argmin` picks it in `_finish`. The state dict is copied, not referenced,
-    since training goes on updating the model in place."""
+    minimum, as `numpy.argmin` picks it; a NaN error (a diverged network) is worse than any
+    number. The state dict is copied, not referenced, since training goes on updating the model
+    in place."""
     epoch = len(curves["phase"]) - 1
     val = curves["val_error"][epoch]
-    if curves["phase"][epoch] != 2 or (best is not None and val >= best["val"]):
+    if curves["phase"][epoch] != 2:
+        return best
+    lower = best is None or val < best["val"] or (np.isnan(best["val"]) and not np.isnan(val))
+    if not lower:
         return best
     weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
     return {"epoch": epoch, "val": val, "model": weights}
@@ -385,9 +418,10 @@ def _better(best: dict | None, curves: dict, model: torch.nn.Module) -> dict | N
 def _training_score(task, model, data: TaskData):
     """``score(mask)`` for greedy rounding: the task's score (`tasks`: the error, or the loss
     for tactile tasks) with ``mask`` on an evenly spaced subset of the training split (512
-    frames or 64 grasps) -- training data only, like every other placement strategy, so the
-    test split stays unseen. The subset is taken on the first call: a method that never
+    frames or 64 grasps) -- training data only, like every other placement strategy; ``data``
+    holds no test split (refused). The subset is taken on the first call: a method that never
     rounds (a fixed placement) never copies it."""
+    _check_locked(data)
 
     @functools.cache
     def subset() -> tuple[torch.Tensor, torch.Tensor]:
@@ -416,11 +450,15 @@ def _noisy(
     return noisy
 
 
-def _noisy_eval_splits(data: TaskData, cfg: RunConfig) -> None:
-    """Draw the validation and test noise once (seeded by the run's seed)."""
-    gen = torch.Generator().manual_seed(10_000 + cfg.seed)
-    for split in ("val", "test"):
-        data.points[split] = _noisy(data.points[split], cfg, gen)
+#: Seed offsets of the read noise drawn once per split (the run's seed added).
+EVAL_NOISE_SEEDS = {"val": 10_000, "test": 20_000}
+
+
+def _noisy_eval_split(data: TaskData, split: str, cfg: RunConfig) -> None:
+    """Draw the read noise of ``split`` (val or test) once, from its own generator seeded by
+    the run's seed (`EVAL_NOISE_SEEDS`), so reading the test split later changes no draw."""
+    gen = torch.Generator().manual_seed(EVAL_NOISE_SEEDS[split] + cfg.seed)
+    data.points[split] = _noisy(data.points[split], cfg, gen)
 
 
 def _finish(cfg, method, folder, task, model, learner, data, curves, wall, kept) -> dict:
@@ -428,28 +466,25 @@ def _finish(cfg, method, folder, task, model, learner, data, curves, wall, kept)
     placement.rest_positions = data.rest[placement.indices].round(6).tolist()
     placement.save(folder / "placement.json")
     phase = np.asarray(curves["phase"])
-    scored = np.nonzero(phase == 2)[0]  # epochs with the final placement
-    val = np.asarray(curves["val_error"])[scored]
-    test = np.asarray(curves["test_error"])[scored]
-    best = int(scored[np.argmin(val)])
+    if kept is None or phase[kept["epoch"]] != 2:
+        raise RuntimeError("no network of an epoch with the final placement was kept")
+    best = int(kept["epoch"])  # the first lowest validation error of those (`_better`)
+    # The test split, read once: the last epoch's network, then the best-validation one's.
+    data = _scored_data(cfg, task, data)
+    final_test_error = task.error(model, data.points["test"], data.targets["test"])
+    model.load_state_dict(kept["model"])  # from here on the run is this network
     metrics = {
         "task": cfg.task,
-        "min_test_error": float(test.min()),
-        "test_error_at_best_val": float(curves["test_error"][best]),
+        "test_error_at_best_val": task.error(model, data.points["test"], data.targets["test"]),
         "best_val_error": float(curves["val_error"][best]),
         "best_epoch": best,
         "train_error": float(curves["train_error"][best]),
-        "final_test_error": float(curves["test_error"][-1]),
+        "final_test_error": final_test_error,
         "epochs": len(phase),
         "wall_s": float(wall),
     }
-    # From here on the run is its best-validation network (see the module docstring). A run
-    # resumed from a checkpoint older than this rule may lack it: then the last one stays.
-    if kept is not None and kept["epoch"] == best:
-        model.load_state_dict(kept["model"])
-        metrics["model_epoch"] = best
-    else:
-        metrics["model_epoch"] = len(phase) - 1
+    metrics["model_epoch"] = best  # the network of model.pt (see the module docstring)
+    metrics.update(data.split.record())  # what was held out: split_unit, split_val, ...
     metrics.update(task.finish(model, data, folder))
     # Predictors that are not networks, on the same splits and error (`references`).
     metrics["references"] = task.references(data, placement.indices)

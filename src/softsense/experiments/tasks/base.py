@@ -10,7 +10,7 @@ imports it), and the methods that train import torch when they run.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     import torch
     from torch import nn
 
-    from ...data.torch_datasets import Normalizer
+    from ...data.torch_datasets import Normalizer, StoreSplit
     from ..config import RunConfig
     from ..figures import Figures
     from ..stats import RunRecord
@@ -34,7 +34,12 @@ class TaskData:
     standardised log10 E; ``readings_train``: (frames, N, 2 d) normalised training readings
     (what the non-learned placement strategies look at); ``rest`` (N, d) metres;
     ``rest_scaled`` (N, d) the network's rest-position input; ``info``: task specifics
-    (normalisers, label statistics)."""
+    (normalisers, label statistics); ``split``: which items (restarts) each split holds.
+
+    The test split is locked: `LearningTask.load` fills ``train`` and ``val`` only, so
+    everything that trains or chooses (the placement strategies, greedy rounding, the best
+    epoch, the normalisers) cannot see it; `LearningTask.load_test` adds ``test`` once the
+    run's networks are trained (`with_split`), for the final scores."""
 
     points: dict[str, torch.Tensor]
     targets: dict[str, torch.Tensor]
@@ -44,10 +49,27 @@ class TaskData:
     dim: int
     reading_norm: Normalizer
     info: dict = field(default_factory=dict)
+    split: StoreSplit | None = None
 
     @property
     def num_candidates(self) -> int:
         return self.points["train"].shape[-2]
+
+    def with_split(self, name: str, points: torch.Tensor, targets: torch.Tensor) -> TaskData:
+        """A copy that also holds split ``name`` (this one is left as it was)."""
+        return replace(
+            self,
+            points={**self.points, name: points},
+            targets={**self.targets, name: targets},
+        )
+
+    def without_split(self, name: str) -> TaskData:
+        """A copy without split ``name`` (e.g. the selection view of scored data)."""
+        return replace(
+            self,
+            points={k: v for k, v in self.points.items() if k != name},
+            targets={k: v for k, v in self.targets.items() if k != name},
+        )
 
 
 class LearningTask:
@@ -127,7 +149,15 @@ class LearningTask:
     # ------------------------------------------------------------------ training
 
     def load(self, cfg: RunConfig) -> TaskData:
-        """The dataset ``cfg.data`` split by trajectory (``cfg.split_seed``) into tensors."""
+        """The training and validation splits of the dataset ``cfg.data`` as tensors, split
+        by `softsense.data.torch_datasets.split_store` (``cfg.split_unit``, the seed
+        ``cfg.split_seed`` or else ``cfg.seed``, ``cfg.train_restarts``); no test split."""
+        raise NotImplementedError
+
+    def load_test(self, cfg: RunConfig, data: TaskData) -> TaskData:
+        """``data`` with its test split added (`TaskData.with_split`): the split's items of
+        ``data.split``, normalised as ``data``'s training split was. Called once, after
+        training, for the final scores."""
         raise NotImplementedError
 
     def build(self, cfg: RunConfig, data: TaskData, init_logit: float) -> nn.Module:

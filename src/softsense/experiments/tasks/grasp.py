@@ -53,11 +53,37 @@ class GraspTask(LearningTask):
 
         return PROFILES
 
-    def load(self, cfg: RunConfig) -> TaskData:
-        from ...data.torch_datasets import SequenceDataset
-        from .tensors import every_kth_frame, load_splits, per_sensor_scaled, scaled_rest, with_rest
+    def check(self, cfg: RunConfig) -> None:
+        """A grasp is split by item: a grasp store has no restarts to split by."""
+        if cfg.split_unit == "restart" or cfg.train_restarts:
+            raise ValueError(
+                "split_unit='restart' and train_restarts apply to motion stores (proprioception);"
+                " a grasp store is split by item"
+            )
 
-        splits = load_splits(SequenceDataset, cfg)
+    def settings(self, run: dict) -> dict:
+        """A grid's settings without those of a split by restart (they apply to motion)."""
+        settings = dict(run)
+        settings.pop("train_restarts", None)
+        if settings.get("split_unit") == "restart":
+            settings.pop("split_unit")
+        return settings
+
+    def load(self, cfg: RunConfig) -> TaskData:
+        """Grasps of the training and validation items (`run_split`: a grasp is one item)."""
+        from ...data.torch_datasets import SequenceDataset
+        from .tensors import (
+            every_kth_frame,
+            load_splits,
+            per_sensor_scaled,
+            run_split,
+            scaled_rest,
+            sensor_scale,
+            with_rest,
+        )
+
+        split = run_split(cfg)
+        splits = load_splits(SequenceDataset, cfg, split)
         train = splits["train"]
         rest = train.rest_positions.astype(np.float32)
         scaled = scaled_rest(rest)
@@ -70,7 +96,8 @@ class GraspTask(LearningTask):
         frames = {k: every_kth_frame(ds.readings, cfg.frame_stride) for k, ds in splits.items()}
         readings = frames["train"].numpy()  # per-channel scaled: what placement strategies see
         if cfg.reading_scale == "sensor":
-            frames = per_sensor_scaled(frames)
+            info["sensor_scale"] = sensor_scale(frames["train"])
+            frames = per_sensor_scaled(frames, info["sensor_scale"])
         return TaskData(
             {k: with_rest(r, scaled) for k, r in frames.items()},
             targets,
@@ -80,7 +107,22 @@ class GraspTask(LearningTask):
             rest.shape[1],
             train.reading_norm,
             info,
+            split,
         )
+
+    def load_test(self, cfg: RunConfig, data: TaskData) -> TaskData:
+        """``data`` with its test grasps, scaled and labelled with training statistics."""
+        from ...data.torch_datasets import SequenceDataset
+        from .tensors import every_kth_frame, per_sensor_scaled, with_rest
+
+        test = SequenceDataset(cfg.data, "test", splits=data.split.items)
+        labels = test.labels
+        if not self.classify:
+            labels = (labels - data.info["label_mean"]) / data.info["label_std"]
+        frames = every_kth_frame(test.readings, cfg.frame_stride)
+        if cfg.reading_scale == "sensor":
+            frames = per_sensor_scaled({"test": frames}, data.info["sensor_scale"])["test"]
+        return data.with_split("test", with_rest(frames, data.rest_scaled), labels)
 
     def build(self, cfg: RunConfig, data: TaskData, init_logit: float) -> nn.Module:
         from ...models import TactileLSTM

@@ -77,10 +77,12 @@ class ProprioceptionTask(LearningTask):
         return settings
 
     def load(self, cfg: RunConfig) -> TaskData:
+        """Frames of the training and validation restarts (or trajectories, `run_split`)."""
         from ...data.torch_datasets import FrameDataset
-        from .tensors import load_splits, scaled_rest, with_rest
+        from .tensors import load_splits, run_split, scaled_rest, with_rest
 
-        splits = load_splits(FrameDataset, cfg)
+        split = run_split(cfg)
+        splits = load_splits(FrameDataset, cfg, split)
         train = splits["train"]
         rest = train.rest_positions.astype(np.float32)
         scaled = scaled_rest(rest)
@@ -97,7 +99,16 @@ class ProprioceptionTask(LearningTask):
                 "target_norm": train.target_norm,
                 "position_std": np.asarray(train.target_norm.std[:d], np.float64),
             },
+            split,
         )
+
+    def load_test(self, cfg: RunConfig, data: TaskData) -> TaskData:
+        """``data`` with the frames of its test restarts (normalised with training statistics)."""
+        from ...data.torch_datasets import FrameDataset
+        from .tensors import with_rest
+
+        test = FrameDataset(cfg.data, "test", splits=data.split.items)
+        return data.with_split("test", with_rest(test.readings, data.rest_scaled), test.targets)
 
     def build(self, cfg: RunConfig, data: TaskData, init_logit: float) -> nn.Module:
         from ...models import ProprioceptionVAE

@@ -23,12 +23,27 @@ def with_rest(readings: torch.Tensor, rest_scaled: np.ndarray) -> torch.Tensor:
     return torch.cat([readings, r.expand(*readings.shape[:-1], r.shape[-1])], dim=-1)
 
 
-def load_splits(dataset_cls, cfg) -> dict:
-    """train/val/test datasets of ``cfg.data``, split by trajectory with ``cfg.split_seed``."""
-    train = dataset_cls(cfg.data, "train", seed=cfg.split_seed)
-    return {"train": train} | {
-        name: dataset_cls(cfg.data, name, splits=train.splits) for name in ("val", "test")
-    }
+def split_seed(cfg) -> int:
+    """The seed of a run's split: ``cfg.split_seed``, or the run's own seed when it is None
+    (so every seed holds out other restarts; every method of one seed the same ones)."""
+    return cfg.seed if cfg.split_seed is None else cfg.split_seed
+
+
+def run_split(cfg):
+    """The run's `softsense.data.torch_datasets.StoreSplit` of ``cfg.data``: by
+    ``cfg.split_unit``, drawn with `split_seed`, the first ``cfg.train_restarts`` training
+    restarts (0: all)."""
+    from ...data.torch_datasets import split_store
+
+    return split_store(cfg.data, split_seed(cfg), cfg.split_unit, cfg.train_restarts)
+
+
+def load_splits(dataset_cls, cfg, split, names=("train", "val")) -> dict:
+    """The datasets (``dataset_cls``: `FrameDataset` or `SequenceDataset`) of ``cfg.data``
+    for the splits ``names`` of ``split`` (a `StoreSplit`); each is normalised with the
+    statistics of ``split``'s training items. The test split is loaded on its own, by a
+    task's ``load_test``, after training."""
+    return {name: dataset_cls(cfg.data, name, splits=split.items) for name in names}
 
 
 def every_kth_frame(sequences: torch.Tensor, stride: int) -> torch.Tensor:
@@ -40,14 +55,22 @@ def every_kth_frame(sequences: torch.Tensor, stride: int) -> torch.Tensor:
     return sequences[:, torch.arange((frames - 1) % stride, frames, stride)]
 
 
-def per_sensor_scaled(sequences: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+def sensor_scale(train: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean, std), each (1, 1, N, c): every candidate's channel statistics over the training
+    split's (S, T, N, c) grasps and frames; std floors at 1e-6 (a channel that never
+    changes)."""
+    mean = train.mean(dim=(0, 1), keepdim=True)
+    return mean, train.std(dim=(0, 1), keepdim=True).clamp_min(1e-6)
+
+
+def per_sensor_scaled(
+    sequences: dict[str, torch.Tensor], scale: tuple[torch.Tensor, torch.Tensor] | None = None
+) -> dict[str, torch.Tensor]:
     """``RunConfig.reading_scale = "sensor"``: every split's (S, T, N, c) readings with each
     candidate's channels standardised by that candidate's mean and std over the *training*
-    split's grasps and frames (``sequences["train"]``); a candidate whose channel never
-    changes keeps std 1e-6 rather than dividing by zero."""
-    train = sequences["train"]
-    mean = train.mean(dim=(0, 1), keepdim=True)
-    std = train.std(dim=(0, 1), keepdim=True).clamp_min(1e-6)
+    split's grasps and frames (``scale``, or `sensor_scale` of ``sequences["train"]``); a
+    candidate whose channel never changes keeps std 1e-6 rather than dividing by zero."""
+    mean, std = scale if scale is not None else sensor_scale(sequences["train"])
     return {k: (v - mean) / std for k, v in sequences.items()}
 
 

@@ -130,10 +130,17 @@ def test_one_registry_of_method_names():
     from softsense.experiments import stats
     from softsense.experiments.config import METHODS as CONFIG_METHODS
     from softsense.placement.baselines import STRATEGIES
-    from softsense.placement.methods import FULL, LEARNED, METHODS, make_method, method_sort_key
+    from softsense.placement.methods import (
+        ABLATIONS,
+        FULL,
+        LEARNED,
+        METHODS,
+        make_method,
+        method_sort_key,
+    )
 
     assert CONFIG_METHODS is METHODS
-    assert set(METHODS) == {LEARNED, *STRATEGIES} and len(set(METHODS)) == len(METHODS)
+    assert set(METHODS) == {LEARNED, *ABLATIONS, *STRATEGIES} and len(set(METHODS)) == len(METHODS)
     assert stats.FULL is FULL and stats.method_sort_key is method_sort_key
     for name in METHODS:
         method = make_method(name, manual="mine.json")

@@ -65,7 +65,8 @@ def test_the_registry_lists_exactly_the_three_tasks():
     "name, kind, robot, profile_module, defaults, metrics, exportable",
     [
         ("proprioception", "motion", None, "motion", PROPRIOCEPTION_DEFAULTS,
-         ("test_position_rmse_mm",), True),
+         ("test_position_rmse_mm", "test_velocity_rmse_mm_s", "test_position_error",
+          "test_velocity_error", "test_body_position_rmse_mm"), True),
         ("grasp-shape", "grasp-shape", "gripper2d", "grasp", TACTILE_DEFAULTS, ("confusion",),
          False),
         ("grasp-stiffness", "grasp-stiffness", "gripper2d", "grasp", TACTILE_DEFAULTS,

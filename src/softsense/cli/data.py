@@ -34,7 +34,9 @@ def add_parsers(sub) -> None:
         help="motion: the robot (biped2d, arm2d, ...); grasp: gripper2d (default)",
     )
     g.add_argument(
-        "--profile", default="quick", help="smoke, quick or paper (default: %(default)s)"
+        "--profile",
+        default="quick",
+        help="smoke, quick or paper; motion also heldout (18 restarts, varied controllers, for splits by restart) (default: %(default)s)",
     )
     g.add_argument("--out", required=True, help="store path (a folder)")
     g.add_argument("--seed", type=SEED, default=0, help="base seed; item i uses (seed, i)")

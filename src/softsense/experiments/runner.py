@@ -19,7 +19,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..parallel import pool_results, ray_results
-from ..placement.methods import FULL, LEARNED, MANUAL, METHODS
+from ..placement.methods import ABLATIONS, FULL, LEARNED, MANUAL, METHODS, make_method
 from ..text import one_line
 from .config import GridConfig, RunConfig, run_settings
 from .layout import is_done, read_json, run_dir, write_json
@@ -56,7 +56,7 @@ def plan_runs(grid: GridConfig) -> list[RunConfig]:
     if grid.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {grid.seeds}")
     runs = []
-    order = sorted(grid.methods, key=lambda m: m != LEARNED)
+    order = sorted(grid.methods, key=lambda m: m not in (LEARNED, *ABLATIONS))
     for task, robot, problem in _problems(grid):
         settings = task.settings(asdict(run_settings(grid.run)))
         candidates = task.candidates(grid.profile)
@@ -140,7 +140,8 @@ def stale_reason(cfg: RunConfig, folder: Path) -> str | None:
     differences = settings_differences(asdict(cfg), stored)
     if differences:
         return "; ".join(differences)
-    if cfg.method != LEARNED and trained is not None and trained != cfg.fixed_epochs:
+    fixed_length = make_method(cfg.method, cfg.manual).fixed_length
+    if fixed_length and trained is not None and trained != cfg.fixed_epochs:
         return f"trained {trained} epochs, a fixed placement now trains {cfg.fixed_epochs}"
     return None
 

@@ -24,6 +24,9 @@ from .frames import project
 #: Line colours per method, so a method has the same colour in every plot.
 METHOD_COLORS = {
     "learned": "#d62728",
+    "learned_theta": "#ff9896",
+    "greedy_only": "#e377c2",
+    "learned_retrain": "#8c564b",
     "random": "#7f7f7f",
     "qr": "#1f77b4",
     "variance": "#2ca02c",

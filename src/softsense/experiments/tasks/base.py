@@ -181,6 +181,12 @@ class LearningTask:
         """The task's metrics of the final network (keys `metrics`), and its task files."""
         raise NotImplementedError
 
+    def references(self, data: TaskData, indices: list[int]) -> dict[str, dict]:
+        """Predictors that are not networks, fitted on ``data``'s training split and scored
+        with the task's error (`softsense.experiments.references`), keyed by name, for the
+        run's sensors ``indices``; default: none (a task without references still trains)."""
+        return {}
+
     # ------------------------------------------------------------------ report
 
     def body(self) -> np.ndarray | None:

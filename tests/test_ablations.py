@@ -19,7 +19,7 @@ from softsense.experiments.layout import read_json
 from softsense.experiments.train import train_run
 from softsense.models import SparseSensorSelection
 from softsense.placement import CoLearner, CoLearningConfig, Placement
-from softsense.placement.learned import RandomMaskLearner, RetrainLearner, random_mask
+from softsense.placement.ablations import RandomMaskLearner, RetrainLearner, random_mask
 from softsense.placement.methods import (
     ABLATIONS,
     GREEDY_ONLY,

@@ -126,6 +126,11 @@ class PlacementMethod(Protocol):
         """The number of sensors a run of ``requested`` sensors on ``n`` candidates uses."""
         ...
 
+    def most_epochs(self, warmup: int, sparsify: int, epochs: int) -> int:
+        """The most epochs a run trains, given Algorithm 1's ``warmup_epochs``,
+        ``max_sparsify_epochs`` (``sparsify``) and fine-tuning ``epochs``."""
+        ...
+
     def learner(
         self,
         model: torch.nn.Module,
@@ -165,6 +170,9 @@ class LearnedPlacement:
 
     def budget(self, requested: int, n: int) -> int:
         return requested
+
+    def most_epochs(self, warmup: int, sparsify: int, epochs: int) -> int:
+        return warmup + sparsify + epochs  # fewer when phase 1 converges early
 
     def learner(self, model, task_loss, config, data, seed, score=None) -> CoLearner:
         from .learned import CoLearner
@@ -219,8 +227,11 @@ class GreedyOnlyPlacement:
     def budget(self, requested: int, n: int) -> int:
         return requested
 
+    def most_epochs(self, warmup: int, sparsify: int, epochs: int) -> int:
+        return warmup + sparsify + epochs
+
     def learner(self, model, task_loss, config, data, seed, score=None) -> CoLearner:
-        from .learned import RandomMaskLearner
+        from .ablations import RandomMaskLearner
 
         return RandomMaskLearner(model, task_loss, config, score=score)
 
@@ -257,8 +268,12 @@ class LearnedRetrainPlacement(LearnedPlacement):
     name = LEARNED_RETRAIN
     fine_tunes = False  # scored on the retraining, a fixed placement's epochs
 
+    def most_epochs(self, warmup: int, sparsify: int, epochs: int) -> int:
+        # Algorithm 1's phases 0 and 1 (phase 1 may stop early), then a fixed placement's
+        return warmup + sparsify + (warmup + sparsify + epochs)
+
     def learner(self, model, task_loss, config, data, seed, score=None) -> CoLearner:
-        from .learned import RetrainLearner
+        from .ablations import RetrainLearner
 
         return RetrainLearner(model, task_loss, config, config.max_epochs, score=score)
 
@@ -299,6 +314,9 @@ class FixedPlacement:
 
     def budget(self, requested: int, n: int) -> int:
         return n if self.all_candidates else requested
+
+    def most_epochs(self, warmup: int, sparsify: int, epochs: int) -> int:
+        return warmup + sparsify + epochs  # `CoLearningConfig.max_epochs`, always
 
     def learner(self, model, task_loss, config, data, seed, score=None) -> CoLearner:
         import torch

@@ -59,6 +59,7 @@ from ..placement.placement import Placement
 from ..text import one_line
 from .config import RunConfig
 from .layout import load_problem, write_json
+from .progress import Progress
 from .tasks import TaskData, latent_traversal, make_task
 
 __all__ = [
@@ -130,7 +131,7 @@ def train_run(
     folder.mkdir(parents=True, exist_ok=True)
     write_json(folder / "config.json", asdict(cfg))
     torch.set_num_threads(1)  # one run per core; runs in parallel are the faster way to scale
-    bar = _Progress(cfg, progress)
+    bar = Progress(cfg, progress)
     try:
         return _train(cfg, folder, bar, stop_after, bad_checkpoint)
     finally:
@@ -226,7 +227,7 @@ def _scored_data(cfg: RunConfig, task, data: TaskData) -> TaskData:
 
 
 def _build(
-    cfg: RunConfig, method: PlacementMethod, task, data: TaskData, bar: _Progress | None = None
+    cfg: RunConfig, method: PlacementMethod, task, data: TaskData, bar: Progress | None = None
 ):
     """(model, learner) of a run that starts from scratch: seeded, so building twice gives the
     same network, placement and random stream -- the weights from a generator seeded with
@@ -310,92 +311,6 @@ def _bad_checkpoint(path: Path, problem: str, bad_checkpoint: str) -> None:
         file=sys.stderr,
         flush=True,
     )
-
-
-# ----------------------------------------------------------------------------- progress
-
-
-class _Progress:
-    """One tqdm bar per run on stderr: the phase while there is no epoch to count, then one
-    step per epoch (total: the most epochs the run can train), with the minibatch inside a
-    long epoch and the placements greedy rounding has scored. Quiet when ``enabled`` is
-    False or stderr is not a terminal. The bar is redrawn at most every `INTERVAL` seconds
-    inside an epoch, so it costs nothing worth measuring."""
-
-    INTERVAL = 0.5
-
-    def __init__(self, cfg: RunConfig, enabled: bool) -> None:
-        self.bar = None
-        self.shown = 0.0
-        if enabled:
-            from tqdm import tqdm
-
-            bar = tqdm(
-                desc=f"{cfg.problem} {cfg.method} tau={cfg.budget} seed={cfg.seed}",
-                total=cfg.fixed_epochs,
-                unit="ep",
-                file=sys.stderr,
-                disable=None,  # quiet when stderr is not a terminal
-                leave=False,
-            )
-            self.bar = None if bar.disable else bar
-
-    def phase(self, text: str) -> None:
-        if self.bar is not None:
-            self.bar.set_postfix_str(text)
-
-    def _due(self) -> bool:
-        """Whether the bar may be redrawn now (at most every `INTERVAL` s)."""
-        now = time.monotonic()
-        if now - self.shown < self.INTERVAL:
-            return False
-        self.shown = now
-        return True
-
-    def training(self, done: int) -> None:
-        """Training starts (``done`` epochs already trained, from a checkpoint)."""
-        if self.bar is not None:
-            self.bar.n = done
-            self.bar.set_postfix_str(f"resumed at epoch {done}" if done else "training")
-
-    def batches(self, batches: list, phase: str):
-        """``batches`` as they are, or (bar shown) a generator of them that shows the
-        minibatch of an epoch that takes more than `INTERVAL` seconds."""
-        if self.bar is None:
-            return batches
-        return self._counted(batches, phase)
-
-    def _counted(self, batches: list, phase: str):
-        self.shown = time.monotonic()
-        for i, batch in enumerate(batches):
-            if self._due():
-                self.bar.set_postfix_str(f"{phase}, batch {i + 1}/{len(batches)}")
-            yield batch
-
-    def counting(self, fn, text: str):
-        """``fn`` unchanged, or (bar shown) ``fn`` that shows how often it was called."""
-        if self.bar is None:
-            return fn
-        calls = 0
-
-        def counted(*args, **kwargs):
-            nonlocal calls
-            calls += 1
-            if self._due():
-                self.bar.set_postfix_str(f"{text} {calls}")
-            return fn(*args, **kwargs)
-
-        return counted
-
-    def epoch(self, phase: str, val: float) -> None:
-        if self.bar is not None:
-            self.bar.update(1)
-            self.bar.set_postfix(phase=phase, val=f"{val:.4f}")
-            self.shown = time.monotonic()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def _better(best: dict | None, curves: dict, model: torch.nn.Module) -> dict | None:

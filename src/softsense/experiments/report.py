@@ -23,25 +23,22 @@ position / velocity RMSE when recorded, the paired t-tests per budget and pooled
 reference predictors, and the gap closed per budget and pooled. Under each table, a note
 when runs were split by trajectory (`tables.split_note`).
 
-The HTML is converted from the Markdown by `markdown_to_html` with markdown-it-py
-(CommonMark plus GFM pipe tables), so the HTML says what the Markdown says, as any Markdown
-viewer would show it.
+The HTML is converted from the Markdown by `markdown.markdown_to_html` (re-exported here)
+with markdown-it-py (CommonMark plus GFM pipe tables), so the HTML says what the Markdown
+says, as any Markdown viewer would show it.
 """
 
 from __future__ import annotations
 
-import html
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-
-from markdown_it import MarkdownIt
-from markdown_it.renderer import RendererHTML
 
 from .archive import Source, load_source
 from .figures import MISSING as _MISSING
 from .figures import Figures, pick_run, safe_name
 from .layout import METRIC_KEYS, run_folders
+from .markdown import markdown_to_html
 from .stats import (
     FULL,
     HEADLINE_METRIC,
@@ -88,54 +85,6 @@ ERROR_TABLES = (
     ("test_body_position_rmse_mm", "Position RMSE (mm, body frame: best rigid rotation removed)"),
     ("test_velocity_rmse_mm_s", "Velocity RMSE (mm/s)"),
 )
-
-
-# ----------------------------------------------------------------------------- Markdown -> HTML
-
-
-def _compact(self, tokens, idx, options, env) -> str:
-    """A list tag without the line break markdown-it puts after it: ``<ul><li>a</li></ul>``."""
-    return self.renderToken(tokens, idx, options, env).rstrip("\n")
-
-
-def _lazy_image(self, tokens, idx, options, env) -> str:
-    """An ``<img>`` that the browser loads only when it scrolls into view."""
-    tokens[idx].attrSet("loading", "lazy")
-    return RendererHTML.image(self, tokens, idx, options, env)
-
-
-def _markdown_parser() -> MarkdownIt:
-    """CommonMark plus GFM pipe tables; raw HTML in the text is escaped, never passed on."""
-    md = MarkdownIt("commonmark", {"html": False, "xhtmlOut": False}).enable("table")
-    for rule in ("bullet_list_open", "ordered_list_open", "list_item_close"):
-        md.add_render_rule(rule, _compact)
-    md.add_render_rule("image", _lazy_image)
-    return md
-
-
-def markdown_to_html(md: str, title: str = "softsense report") -> str:
-    """Convert Markdown (the report's: headings, paragraphs, bullet lists, pipe tables,
-    images, links, bold, italics, code spans) into a standalone HTML page.
-
-    The body is rendered by markdown-it-py (CommonMark with the GFM table rule); raw HTML in
-    ``md`` is shown as text. The page adds a title and a small inline style sheet.
-    """
-    body = _markdown_parser().render(md).rstrip("\n")
-    style = (
-        "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;"
-        "color:#222}table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;"
-        "padding:4px 8px;text-align:center}th{background:#f3f3f3}img{max-width:100%}"
-        "td img{max-width:260px}code{background:#f3f3f3;padding:0 3px}"
-    )
-    return (
-        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
-        f"<title>{html.escape(title)}</title>\n<style>{style}</style>\n</head>\n<body>\n"
-        + body
-        + "\n</body>\n</html>\n"
-    )
-
-
-# ----------------------------------------------------------------------------- report
 
 
 def no_runs_message(folder: str | Path) -> str:

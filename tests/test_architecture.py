@@ -159,3 +159,17 @@ def test_data_generation_and_the_method_registry_need_no_torch(module):
     code = f"import sys, {module}; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+#: The most lines a module under src/softsense may have (issue 16: small modules, one job each).
+MAX_MODULE_LINES = 500
+
+
+def test_no_module_is_over_500_lines():
+    """A module that grows past `MAX_MODULE_LINES` is split by job (docs/architecture.md)."""
+    long = {
+        path.relative_to(ROOT).as_posix(): n
+        for path in _modules()
+        if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
+    }
+    assert long == {}, f"modules over {MAX_MODULE_LINES} lines (split them by job): {long}"

@@ -87,30 +87,11 @@ def common_funcs(dim: int, scalar, polar_rotation) -> SimpleNamespace:
                 ok = False
         return ok
 
-    @wp.func
-    def motion_finite(xn: vec, vn: vec, Cn: mat) -> bool:
-        """The one finiteness rule of G2P, in 2D and 3D: every entry of the new position,
-        velocity and affine velocity C is finite.
-
-        Tested on their sum (x, then v, then C row by row): one ``isfinite`` per particle
-        instead of d + d + d^2; a NaN or inf in any entry makes the sum non-finite.
-        """
-        s = xn[0]
-        for a in range(1, dim):
-            s = s + xn[a]
-        for a in range(dim):
-            s = s + vn[a]
-        for a in range(dim):
-            for b in range(dim):
-                s = s + Cn[a, b]
-        return wp.isfinite(s)
-
     return SimpleNamespace(
         kirchhoff_stress=kirchhoff_stress,
         stencil_weights=stencil_weights,
         stencil_on_grid=stencil_on_grid,
         all_finite=all_finite,
-        motion_finite=motion_finite,
     )
 
 
@@ -318,13 +299,12 @@ def g2p_kernel(dim: int, scalar, polar_rotation):
     """The grid-to-particle kernel for ``dim`` and ``scalar``: APIC velocity and affine
     velocity C from the 3^d stencil nodes, then x <- x + dt v. A particle whose stencil is off
     the grid keeps x (P2G reported it); a clamped one keeps x with v = 0, C = 0; a non-finite
-    x, v or C entry (`motion_finite`) sets error slot 1."""
+    x, v or C entry sets error slot 1 (one rule for 2D and 3D: the sum of the entries)."""
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
     common = common_funcs(dim, scalar, polar_rotation)
     stencil_weights = common.stencil_weights
     stencil_on_grid = common.stencil_on_grid
-    motion_finite = common.motion_finite
 
     @wp.kernel(module="unique")
     def g2p(
@@ -421,7 +401,18 @@ def g2p_kernel(dim: int, scalar, polar_rotation):
             C_out[p] = mat()
             return
         xn = x[p] + dt * new_v
-        if not motion_finite(xn, new_v, new_C):
+        # The one finiteness rule of G2P (2D and 3D): every entry of x, v and C is finite,
+        # tested on their sum (x, then v, then C row by row), one isfinite per particle. The
+        # sum is written out in the kernel: as a wp.func it cost 0.3 % more instructions per
+        # forward + backward step (callgrind, bench_scene 2D), its adjoint call included.
+        if wp.static(dim == 2):
+            s = xn[0] + xn[1] + new_v[0] + new_v[1]
+            s = s + new_C[0, 0] + new_C[0, 1] + new_C[1, 0] + new_C[1, 1]
+        else:
+            s = xn[0] + xn[1] + xn[2] + new_v[0] + new_v[1] + new_v[2]
+            s = s + new_C[0, 0] + new_C[0, 1] + new_C[0, 2] + new_C[1, 0] + new_C[1, 1]
+            s = s + new_C[1, 2] + new_C[2, 0] + new_C[2, 1] + new_C[2, 2]
+        if not wp.isfinite(s):
             wp.atomic_min(err, 1, err_offset + p)
         x_out[p] = xn
         v_out[p] = new_v

@@ -275,3 +275,21 @@ def test_varied_store_resumes_after_kill_9_to_the_same_store(biped_vary, tmp_pat
     assert 1 <= done < TINY.restarts * TINY.iterations
     _tiny_store(path, "biped2d")
     assert_stores_identical(biped_vary, path)
+
+
+def test_a_larger_varied_store_begins_with_the_smaller_ones_restarts(tmp_path, biped_vary):
+    """heldout-large is heldout with more restarts: restart r of a store does not depend on
+    how many restarts the store has (the draws, weights and rollouts depend on (seed, r)
+    only), so the learning curve's store holds the evaluation store's motions."""
+    large, held = PROFILES["heldout-large"], PROFILES["heldout"]
+    assert large.restarts > held.restarts
+    assert replace(large, name=held.name, restarts=held.restarts) == held
+    smaller = replace(TINY, restarts=3)
+    generate(
+        "motion", str(tmp_path / "s"), profile=smaller, robot="biped2d", workers=1, progress=False
+    )
+    small, big = open_dataset(str(tmp_path / "s")), open_dataset(str(biped_vary))
+    n = smaller.restarts * smaller.iterations
+    assert big.items > n
+    for name in ("readings", "target_x", "restart", "objective", "frequency_hz", "loss"):
+        np.testing.assert_array_equal(np.asarray(small[name][:n]), np.asarray(big[name][:n]))

@@ -92,6 +92,13 @@ PROFILES = {
     "heldout": MotionProfile(
         "heldout", restarts=18, iterations=3, duration_s=0.5, frames=10, vary=True
     ),
+    # The learning curve's store (issue 17: held-out error against the number of training
+    # restarts, so the data size is chosen, not guessed): heldout with 48 restarts. A
+    # restart's draws and weights depend on (seed, restart) only, so restart r here is
+    # restart r of heldout; 48 restarts leave up to 34 for training at 70 / 15 / 15.
+    "heldout-large": MotionProfile(
+        "heldout-large", restarts=48, iterations=3, duration_s=0.5, frames=10, vary=True
+    ),
 }
 
 

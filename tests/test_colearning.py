@@ -251,3 +251,32 @@ def test_greedy_rounding_needs_a_score_and_ends_with_exactly_tau():
     assert planted in res.placement.indices
     with pytest.raises(ValueError, match="rounding"):
         CoLearningConfig(budget=2, rounding="best")
+
+
+def test_weight_decay_shrinks_the_network_weights_but_never_the_selection_logits():
+    """AdamW at ``weight_decay`` on the task network; the logits (the placement) keep Adam's
+    plain update; 0 keeps plain Adam, so runs without decay keep their numbers."""
+    pts, y = _planted(0, 64)
+
+    def trained(weight_decay: float):
+        torch.manual_seed(0)
+        model = _Regressor()
+        cfg = CoLearningConfig(budget=3, warmup_epochs=3, seed=0, weight_decay=weight_decay)
+        learner = CoLearner(model, _mse, cfg)
+        for _ in range(3):  # warm-up: the logits are frozen, the network trains
+            learner.epoch(_batches(pts, y, 16, learner.generator))
+        return model, learner
+
+    plain, plain_learner = trained(0.0)
+    decayed, decayed_learner = trained(0.5)
+    assert type(plain_learner.opt) is torch.optim.Adam
+    assert type(decayed_learner.opt) is torch.optim.AdamW
+    groups = decayed_learner.opt.param_groups
+    assert groups[0]["weight_decay"] == 0.5 and groups[1]["weight_decay"] == 0.0
+    assert all(decayed.select.logits.detach() == plain.select.logits.detach())
+
+    def norm(model) -> float:  # squared norm of the network's weights, logits left out
+        named = model.named_parameters()
+        return sum(float(p.detach().norm() ** 2) for n, p in named if "logits" not in n)
+
+    assert norm(decayed) < norm(plain)

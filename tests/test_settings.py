@@ -30,7 +30,8 @@ IDENTITY = ("robot", "method", "budget", "seed", "data", "task", "manual")
 # (issue 17's split settings appended).
 SETTINGS_ORDER = (
     "epochs", "warmup_epochs", "max_sparsify_epochs", "w_s", "w_s_growth", "logit_lr",
-    "estimator", "init_theta", "batch_size", "lr", "w_r", "latent", "split_seed", "noise",
+    "estimator", "init_theta", "batch_size", "lr", "w_r", "latent", "weight_decay", "split_seed",
+    "noise",
     "rounding", "greedy_pool", "frame_stride", "reading_scale", "split_unit", "train_restarts",
 )  # fmt: skip
 # What `softsense experiment` passed as GridConfig.run before the flags were generated.

@@ -220,6 +220,12 @@ class RunSettings:
         bounds=_floats(0.0, "weight of the KL term"),
     )
     latent: int = setting(8, "VAE latent size (paper: 8)", bounds=_ints(1))
+    weight_decay: float = setting(
+        0.0,
+        "decoupled weight decay (AdamW) of the task network, never of the selection logits "
+        "(0: plain Adam, the paper)",
+        bounds=_floats(0.0, "weight decay per unit learning rate"),
+    )
     split_seed: int | None = setting(
         None,
         "seed of the split into train/val/test (70/15/15; None: the run's seed, so every seed "

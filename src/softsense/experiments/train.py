@@ -253,6 +253,7 @@ def _build(
         seed=cfg.seed,
         rounding=cfg.rounding,
         greedy_pool=cfg.greedy_pool,
+        weight_decay=cfg.weight_decay,
     )
     score = _training_score(task, model, data)
     if bar is not None:

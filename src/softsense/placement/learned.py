@@ -77,6 +77,8 @@ class CoLearningConfig:
             ``"greedy"`` (see the module docstring; needs a ``score`` in `CoLearner`).
         greedy_pool: the greedy rule chooses among this many most probable unselected
             candidates (0: all of them).
+        weight_decay: decoupled weight decay (AdamW) of the task network's weights, per step
+            at rate ``lr * weight_decay``; never of the selection logits. 0: plain Adam.
     """
 
     budget: int
@@ -90,6 +92,7 @@ class CoLearningConfig:
     w_s_growth: float = 1.0
     rounding: str = "theta"
     greedy_pool: int = 0
+    weight_decay: float = 0.0
 
     def __post_init__(self) -> None:
         if self.rounding not in ROUNDINGS:
@@ -253,15 +256,21 @@ class CoLearner:
         self._apply_phase()
 
     def _optimiser(self) -> torch.optim.Adam:
-        """A fresh Adam: the task network at ``lr``, the selection logits W at ``logit_lr``."""
+        """A fresh Adam: the task network at ``lr``, the selection logits W at ``logit_lr``;
+        with ``weight_decay`` > 0 an AdamW that decays the network's weights only (the logits
+        are the placement, not a weight to shrink). Plain Adam at 0, so runs without decay
+        keep their numbers."""
         logits, cfg = self.model.select.logits, self.config
         others = [p for p in self.model.parameters() if p is not logits]
-        return torch.optim.Adam(
-            [
-                {"params": others, "lr": cfg.lr},
-                {"params": [logits], "lr": cfg.logit_lr or cfg.lr},
-            ]
-        )
+        groups = [
+            {"params": others, "lr": cfg.lr},
+            {"params": [logits], "lr": cfg.logit_lr or cfg.lr},
+        ]
+        if cfg.weight_decay <= 0:
+            return torch.optim.Adam(groups)
+        groups[0]["weight_decay"] = cfg.weight_decay
+        groups[1]["weight_decay"] = 0.0
+        return torch.optim.AdamW(groups)
 
     # -- phases -------------------------------------------------------------------------
     def _apply_phase(self) -> None:

@@ -58,6 +58,11 @@ METRIC_KEYS = {
     "nn1_tau, nn1_all, ridge_tau -> {test_error, val_error, sensors, ...} "
     "(see experiments.references)",
     "contributions": "(tau,) test error with sensor k of the placement switched off",
+    "robustness": "Table IV: test error with the tau sensors' readings corrupted at evaluation "
+    "time: noise_1, noise_5, noise_10 (Gaussian read noise of 1, 5, 10 % of each sensor's own "
+    "training std, mean of 3 seeded draws), dropout_mean, dropout_worst (one sensor read as its "
+    "training mean, over the tau sensors or a fixed 20 of them), bias_10 (+10 % of each "
+    "sensor's std) (see experiments.robustness)",
     "split_unit": "what the splits keep apart: restart (motion, disjoint restarts), trajectory "
     "(a motion store with too few restarts: a test rollout can be one optimiser step from a "
     "training rollout of its restart) or item (grasps, each its own simulation)",

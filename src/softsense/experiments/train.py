@@ -404,6 +404,7 @@ def _finish(cfg, method, folder, task, model, learner, data, curves, wall, kept)
     metrics.update(task.finish(model, data, folder))
     # Predictors that are not networks, on the same splits and error (`references`).
     metrics["references"] = task.references(data, placement.indices)
+    metrics["robustness"] = task.robustness(model, data, placement.indices, cfg.seed)
     metrics["contributions"] = contributions(task, model, data, placement.indices)
     extra, arrays = method.results(learner)
     metrics.update(extra)

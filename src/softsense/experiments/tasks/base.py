@@ -187,6 +187,16 @@ class LearningTask:
         run's sensors ``indices``; default: none (a task without references still trains)."""
         return {}
 
+    def robustness(self, model, data: TaskData, indices: list[int], seed: int) -> dict[str, float]:
+        """Table IV: the task's test error (`error`, mask on ``indices``) of the trained
+        ``model`` with the tau sensors' readings corrupted at evaluation time -- read noise at
+        1, 5 and 10 % of each sensor's own training std, one sensor read as its training mean
+        (mean and worst), a +10 % std bias -- keyed as `softsense.experiments.robustness.KEYS`
+        (see that module); ``data`` holds the test split, ``seed`` is the run's."""
+        from ..robustness import robustness
+
+        return robustness(self, model, data, indices, seed)
+
     # ------------------------------------------------------------------ report
 
     def body(self) -> np.ndarray | None:

@@ -208,8 +208,12 @@ def test_ridge_classifier_separates_planted_linear_classes():
     assert out["mean"]["test_error"] > 0.4
     assert list(out) == list(REFERENCES)
     assert {k: v["sensors"] for k, v in out.items()} == {
-        "mean": 0, "nn1_tau": 2, "nn1_all": 8, "ridge_tau": 2
+        "mean": 0, "nn1_tau": 2, "nn1_all": 8, "ridge_tau": 2, "ridge_all": 8
     }  # fmt: skip
+    # ridge on every candidate is ridge on the full placement, the same chosen alpha
+    every = fit_ridge(problem, list(range(8)))
+    assert out["ridge_all"]["alpha"] == every.alpha
+    assert out["ridge_all"]["test_error"] == every.error(problem, "test")
 
 
 def test_nn1_on_every_candidate_is_nn1_tau_of_the_full_placement():

@@ -1,6 +1,6 @@
 """Reference predictors: how much does a run's network add over looking the answer up?
 
-Every finished run scores four predictors that are not networks on the run's own data -- the
+Every finished run scores five predictors that are not networks on the run's own data -- the
 same train/validation/test splits, the same normalised inputs and targets, and the same error
 as the run's headline (`LearningTask.error`): the mean squared error of the normalised targets
 (proprioception, grasp-stiffness) or the classification error rate (grasp-shape).
@@ -19,6 +19,9 @@ as the run's headline (`LearningTask.error`): the mean squared error of the norm
                         ``RidgeClassifier`` (classes, one-vs-all on +-1 codes), with an
                         intercept; alpha is the `ALPHAS` value of the lowest validation error
                         (ties: the largest alpha), refitted nowhere else
+``ridge_all``           the same linear reader on all N candidates (placement-independent, as
+                        ``nn1_all``): what a linear read-out of every sensor gets, the floor
+                        a tau-sensor network is measured against besides ``full``
 ======================  ======================================================================
 
 Features: a sample's normalised readings of the sensors it reads, flattened -- a frame's
@@ -63,10 +66,12 @@ __all__ = [
     "state_breakdown",
 ]
 
-#: Ridge's regularisation strengths, the validation split picks one.
-ALPHAS = tuple(float(a) for a in np.logspace(-3, 3, 7))
+#: Ridge's regularisation strengths, the validation split picks one. Up to 1e5: on held-out
+#: restarts (elephant2d, heldout) the validation split chose the largest of 1e-3..1e3 for
+#: tau sensors and 1e3-1e4 for all 400.
+ALPHAS = tuple(float(a) for a in np.logspace(-3, 5, 9))
 #: The reference predictors of every run, in table order.
-REFERENCES = ("mean", "nn1_tau", "nn1_all", "ridge_tau")
+REFERENCES = ("mean", "nn1_tau", "nn1_all", "ridge_tau", "ridge_all")
 
 
 @dataclass
@@ -193,6 +198,7 @@ def evaluate(
         "nn1_tau": fit_nn1(problem, tau),
         "nn1_all": fit_nn1(problem, None),
         "ridge_tau": fit_ridge(problem, tau),
+        "ridge_all": fit_ridge(problem, None),
     }
     out: dict[str, dict] = {}
     for name, ref in fitted.items():

@@ -35,9 +35,12 @@ def fake_run(
     split_unit: str | None = "restart",
     epochs: int = 10,
     done: bool = True,
+    task: str = "proprioception",
+    train_restarts: int | None = None,
     **extra,
 ) -> Path:
-    """A run folder with hand-written config.json / placement.json / metrics.json."""
+    """A run folder with hand-written config.json / placement.json / metrics.json
+    (``train_restarts``: the setting in config.json, left out when None)."""
     path = run_dir(out, problem, method, tau, seed)
     path.mkdir(parents=True)
     write_json(
@@ -48,17 +51,18 @@ def fake_run(
             "budget": tau,
             "seed": seed,
             "data": str(out.resolve() / "data" / f"{problem}-smoke.zarr"),
-            "task": "proprioception",
+            "task": task,
             "manual": None,
             "epochs": epochs,
             "split_seed": None,
             "noise": 0.0,
             "rounding": "greedy",
-        },
+        }
+        | ({} if train_restarts is None else {"train_restarts": train_restarts}),
     )
     write_json(path / "placement.json", {"indices": list(range(min(tau, N))), "budget": tau})
     metrics = {
-        "task": "proprioception",
+        "task": task,
         "test_error_at_best_val": value,
         "best_val_error": value * 0.9,
         "best_epoch": epochs - 1,

@@ -4,10 +4,11 @@ An experiment folder holds models, datasets and arrays; its archive holds only w
 tables need, small enough to commit under ``results/`` (a 480-run grid is a few hundred kB):
 
 ``runs.csv``
-    one row per finished run, sorted by (problem, method in table order, tau, seed):
-    its identity (``problem``, ``task``, ``robot``, ``method``, ``tau``, ``seed``), ``data``
-    (the dataset's file name: profile and problem), ``config.<field>`` for ``epochs``,
-    ``split_seed`` and every other `RunConfig` field that differs between the archived runs
+    one row per finished run, sorted by (problem, method in table order, tau, seed,
+    train_restarts): its identity (``problem``, ``task``, ``robot``, ``method``, ``tau``,
+    ``seed``), ``data`` (the dataset's file name), ``config.<field>`` for ``epochs``,
+    ``split_seed``, ``train_restarts`` (a learning curve's runs differ in it only) and every
+    other `RunConfig` field that differs between the archived runs
     (the fields all runs share are in ``grid.json``), then every scalar metric of its
     ``metrics.json`` (`stats.flat_metrics`: the nested ``references`` become
     ``ref_<predictor>_<key>``; lists such as ``contributions`` are left out), columns sorted.
@@ -18,15 +19,15 @@ tables need, small enough to commit under ``results/`` (a 480-run grid is a few 
     the finished runs that could not be read (with the reason), the sum of the runs' wall
     times and the type of every column of ``runs.csv``.
 
-Why CSV and not JSON lines: one line per run keeps a diff to the runs that changed, as JSON
-lines would, but without repeating ~40 key names on every line (half the size), and it opens in
-any spreadsheet or ``pandas.read_csv``. Types do not survive CSV by themselves, so ``grid.json``
-names each column's (int, float, bool or str); an empty cell is a value the run did not record.
+Why CSV and not JSON lines: one line per run keeps a diff to the runs that changed without
+repeating ~40 key names on every line (half the size), and opens in any spreadsheet. Types do
+not survive CSV, so ``grid.json`` names each column's (int, float, bool or str); an empty cell
+is a value the run did not record.
 Floats are written with ``repr`` (they read back exactly), rows and columns are sorted and no
 absolute path is written, so archiving the same runs again gives byte-identical files
 (`write_archive`); `read_archive` gives back `RunRecord` objects that the tables read exactly as
 those of the run folders (`stats.load_runs`), so ``softsense report`` prints the same tables
-from either (`load_source`).
+from either (`load_source`; several folders, e.g. a learning curve's grids: `load_sources`).
 """
 
 from __future__ import annotations
@@ -36,12 +37,20 @@ import io
 import json
 import math
 import subprocess
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
 from .layout import finished_runs, read_json, run_folders
-from .stats import RunRecord, flat_metrics, load_runs, method_sort_key
+from .stats import (
+    TRAIN_RESTARTS,
+    RunRecord,
+    flat_metrics,
+    load_runs,
+    method_sort_key,
+    train_restarts_of,
+)
 
 __all__ = [
     "GRID_FILE",
@@ -51,6 +60,7 @@ __all__ = [
     "archive_table",
     "is_archive",
     "load_source",
+    "load_sources",
     "read_archive",
     "write_archive",
 ]
@@ -61,8 +71,9 @@ RUNS_FILE, GRID_FILE = "runs.csv", "grid.json"
 FORMAT = "softsense-archive-1"
 #: The identity columns of ``runs.csv``, first, in this order (then ``data``).
 IDENTITY = ("problem", "task", "robot", "method", "tau", "seed")
-#: `RunConfig` fields written on every row even when all runs share them.
-ALWAYS = ("epochs", "split_seed")
+#: `RunConfig` fields written on every row even when all runs share them (``train_restarts``:
+#: the runs of a learning curve differ only in it).
+ALWAYS = ("epochs", "split_seed", TRAIN_RESTARTS)
 #: Prefix of the `RunConfig` columns.
 CONFIG = "config."
 #: ``OUT/grid.json`` keys left out of the archive: paths of the machine that ran the grid.
@@ -167,6 +178,11 @@ def _cell(value: Scalar | None, kind: str) -> str:
     return str(value).replace("\r", " ").replace("\n", " ")
 
 
+def _row_key(row: dict) -> tuple:
+    k = row.get(CONFIG + TRAIN_RESTARTS)
+    return (row["problem"], method_sort_key(str(row["method"])), row["tau"], row["seed"], k or 0)
+
+
 def archive_table(records: list[RunRecord]) -> tuple[str, dict[str, str], dict[str, Scalar]]:
     """``runs.csv``'s text for ``records``, the type of each column and the `RunConfig`
     fields every record shares (with their value), as `write_archive` writes them."""
@@ -195,7 +211,7 @@ def archive_table(records: list[RunRecord]) -> tuple[str, dict[str, str], dict[s
     kinds = {c: _kind([row.get(c) for row in rows]) for c in columns}
     kinds.update({c: "str" for c in ("problem", "task", "robot", "method", "data")})
     kinds["tau"] = kinds["seed"] = "int"
-    rows.sort(key=lambda r: (r["problem"], method_sort_key(str(r["method"])), r["tau"], r["seed"]))
+    rows.sort(key=_row_key)
     text = io.StringIO()
     writer = csv.writer(text, lineterminator="\n")
     writer.writerow(columns)
@@ -205,8 +221,7 @@ def archive_table(records: list[RunRecord]) -> tuple[str, dict[str, str], dict[s
 
 
 def _git_commit() -> str | None:
-    """The git commit of the softsense source that runs this, or None (not a checkout, no
-    git)."""
+    """The git commit of the softsense source that runs this, or None (no checkout or git)."""
     try:
         done = subprocess.run(
             ["git", "rev-parse", "HEAD"],
@@ -253,26 +268,33 @@ def _reason(path: Path, why: str, source: Path) -> str:
     return " ".join(why.split())
 
 
-def write_archive(source: str | Path, dest: str | Path, loaded: Source | None = None) -> Path:
+def write_archive(
+    source: str | Path | Sequence[str | Path], dest: str | Path, loaded: Source | None = None
+) -> Path:
     """Write the archive of the finished runs at or below ``source`` (an experiment folder,
-    its ``runs/`` or any folder down to one run) into the folder ``dest``; returns ``dest``.
+    its ``runs/`` or any folder down to one run; or a list of such folders, e.g. the grids of
+    a learning curve, one per ``--train-restarts``: `load_sources`) into the folder ``dest``;
+    returns ``dest``.
 
-    Writes ``dest/runs.csv`` and ``dest/grid.json`` (see the module docstring) and nothing
-    else; both are byte-identical when the same runs are archived again by the same
-    softsense commit. A finished run whose files cannot be read is listed in ``grid.json``
-    (``skipped``) instead of failing the archive.
+    Writes ``dest/runs.csv`` and ``dest/grid.json`` (see the module docstring; from several
+    folders, ``grid`` lists each one's settings in the order given) and nothing else; both
+    are byte-identical when the same runs are archived again by the same softsense commit. A
+    finished run whose files cannot be read is listed in ``grid.json`` (``skipped``) instead
+    of failing the archive.
 
-    ``loaded``: the runs of ``source`` when the caller read them already (`load_source`).
+    ``loaded``: the runs of ``source`` when the caller read them already (`load_sources`).
 
     Raises:
-        ValueError: ``source`` is an archive, ``dest`` is a file or an experiment or run
-            folder, or ``dest`` cannot be written.
+        ValueError: a source is an archive, ``dest`` is a file or an experiment or run
+            folder, two sources hold the same run, or ``dest`` cannot be written.
     """
     import softsense
 
-    source, dest = Path(source), Path(dest)
-    if is_archive(source):
-        raise ValueError(f"{source} is an archive already; archive the experiment folder")
+    sources = [Path(source)] if isinstance(source, (str, Path)) else [Path(s) for s in source]
+    dest = Path(dest)
+    for folder in sources:
+        if is_archive(folder):
+            raise ValueError(f"{folder} is an archive already; archive the experiment folder")
     if dest.exists() and not dest.is_dir():
         raise ValueError(f"archive {dest} is a file; give a folder for runs.csv and grid.json")
     if dest.is_dir() and ((dest / "runs").is_dir() or run_folders(dest)):
@@ -280,15 +302,19 @@ def write_archive(source: str | Path, dest: str | Path, loaded: Source | None = 
             f"archive {dest} holds run folders; give a new folder (e.g. results/<grid>) so "
             "runs and their archive stay apart"
         )
-    loaded = loaded if loaded is not None else load_source(source)
+    loaded = loaded if loaded is not None else load_sources(sources)
     records = loaded.records
     text, kinds, shared = archive_table(records)
     meta = {
         "format": FORMAT,
         "softsense_version": softsense.__version__,
         "git_commit": _git_commit(),
-        "finished": _finished_at(finished_runs(source)),
-        "grid": _grid_settings(source),
+        "finished": _finished_at([p for folder in sources for p in finished_runs(folder)]),
+        "grid": (
+            _grid_settings(sources[0])
+            if len(sources) == 1
+            else [_grid_settings(folder) for folder in sources]
+        ),
         "shared_config": shared,
         "runs": len(records),
         "unfinished": loaded.unfinished,
@@ -392,7 +418,8 @@ def read_archive(folder: str | Path) -> Source:
                 curves={},
             )
         )
-    records.sort(key=lambda r: r.path.parts)  # as `load_runs` sorts its folders
+    # as `load_runs` sorts its folders; a learning curve's runs share a folder name
+    records.sort(key=lambda r: (r.path.parts, train_restarts_of(r)))
     skipped = [
         (str(s.get("run", "?")), str(s.get("reason", "")))
         for s in meta.get("skipped", [])
@@ -409,9 +436,8 @@ def read_archive(folder: str | Path) -> Source:
 
 
 def load_source(folder: str | Path) -> Source:
-    """The runs of ``folder``: an archive (`read_archive`) or an experiment folder, its
-    ``runs/`` or any folder down to one run folder (`stats.load_runs`; damaged runs are
-    skipped with a warning and listed)."""
+    """The runs of ``folder``: an archive (`read_archive`) or an experiment folder down to one
+    run folder (`stats.load_runs`; damaged runs are skipped with a warning and listed)."""
     folder = Path(folder)
     if is_archive(folder):
         return read_archive(folder)
@@ -423,3 +449,48 @@ def load_source(folder: str | Path) -> Source:
         unfinished=unfinished if folder.is_dir() else 0,
         skipped=[(_relative(p, folder), _reason(p, why, folder)) for p, why in skipped],
     )
+
+
+def _run_key(r: RunRecord) -> tuple:
+    """(problem, method in table order, tau, seed, train_restarts): a run of several sources."""
+    return (r.robot, method_sort_key(r.method), r.tau, r.seed, train_restarts_of(r))
+
+
+def load_sources(folders: str | Path | Sequence[str | Path]) -> Source:
+    """The runs of one or several folders (each an archive or an experiment folder, as
+    `load_source` reads it), concatenated into one `Source`: the grids of a learning curve
+    (one ``softsense experiment --train-restarts K --out DIR_K`` each) report as one.
+
+    One folder gives `load_source`'s answer unchanged. From several, the records are sorted
+    by (problem, method, tau, seed, train_restarts), the unfinished runs summed, each skipped
+    run named ``<folder name>/<run>``, and ``archive`` is true when any folder is an archive
+    (no figures). Runs of one identity that differ in ``train_restarts`` are distinct.
+
+    Raises:
+        ValueError: no folder, or two folders hold the same run (identity and train_restarts).
+    """
+    folders = [folders] if isinstance(folders, (str, Path)) else list(folders)
+    if not folders:
+        raise ValueError("no folder given; pass an experiment folder or an archive")
+    if len(folders) == 1:
+        return load_source(folders[0])
+    seen: dict[tuple, str] = {}
+    merged = Source(records=[])
+    for folder in folders:
+        got = load_source(folder)
+        for record in got.records:
+            key = _run_key(record)
+            if key in seen:
+                raise ValueError(
+                    f"run {record.robot}/{record.method}/tau{record.tau}/seed{record.seed} "
+                    f"(train_restarts {key[-1]}) is in both {seen[key]} and {folder}; give "
+                    "grids that differ in --train-restarts (a learning curve), or report each "
+                    "on its own"
+                )
+            seen[key] = str(folder)
+        merged.records += got.records
+        merged.unfinished += got.unfinished
+        merged.skipped += [(f"{Path(folder).name}/{name}", why) for name, why in got.skipped]
+        merged.archive = merged.archive or got.archive
+    merged.records.sort(key=_run_key)
+    return merged

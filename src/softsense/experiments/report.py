@@ -14,14 +14,12 @@ with the reason, under "Skipped runs".
 ``tables_markdown(source)`` is every table of the report as one Markdown document (what
 ``softsense report DIR --format markdown`` prints): the same runs give the same text byte for
 byte, whether read from the run folders or from their archive -- no dates, paths or timings.
+Several folders (the grids of a learning curve, one per ``--train-restarts``) report as one
+(`archive.load_sources`), from their folders or from one archive of them, byte for byte.
 
-The tables (`table_sections`): Table I (``test_error_at_best_val``, mean ± std over seeds),
-the network beside its reference predictors, the paper's ``min_test_error`` only when every
-run recorded it (new runs read the test split once and do not), position / body-frame
-position / velocity RMSE when recorded, the paired t-tests per budget and pooled per robot
-(Table III, one definition of improvement: `stats.improvement`), the network against its
-reference predictors, and the gap closed per budget and pooled. Under each table, a note
-when runs were split by trajectory (`tables.split_note`).
+The tables are `sections.table_sections` (Table I, references, Table III, ablations, gap
+closed, Table IV, the learning curve, issue 17's targets); the figures per robot are drawn
+here, and the learning curve's figure when runs differ in ``train_restarts``.
 
 The HTML is converted from the Markdown by `markdown.markdown_to_html` (re-exported here)
 with markdown-it-py (CommonMark plus GFM pipe tables), so the HTML says what the Markdown
@@ -31,35 +29,31 @@ says, as any Markdown viewer would show it.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Sequence
 from pathlib import Path
 
-from .archive import Source, load_source
+from .archive import Source, load_sources
 from .figures import MISSING as _MISSING
 from .figures import Figures, pick_run, safe_name
 from .layout import METRIC_KEYS, run_folders
+from .learning_curve import curve_cells, learning_curve_plot, main_runs
 from .markdown import markdown_to_html
+from .sections import ERROR_TABLES, PAPER_METRIC, table_sections
 from .stats import (
     FULL,
     HEADLINE_METRIC,
     REFERENCE,
     RunRecord,
-    compare,
-    compare_to_references,
-    gap_closed,
     method_sort_key,
+    train_restarts_of,
 )
 from .tables import (
-    REFERENCE_PREDICTORS,
     format_gap_table,
-    format_references,
     format_significance,
     format_table,
     has_metric,
     md_table,
     num,
-    reference_names,
-    split_note,
 )
 from .tasks import task_of_problem
 
@@ -75,16 +69,6 @@ __all__ = [
     "tables_markdown",
     "write_report",
 ]
-
-#: The paper's metric (Table I): minimum test error over the epochs. Runs that read the test
-#: split once (issue 17) no longer record it; its table is shown only when every run has it.
-PAPER_METRIC = "min_test_error"
-#: Tables of one more metric each, shown when some run recorded it: (metric, title).
-ERROR_TABLES = (
-    ("test_position_rmse_mm", "Position RMSE (mm, world frame)"),
-    ("test_body_position_rmse_mm", "Position RMSE (mm, body frame: best rigid rotation removed)"),
-    ("test_velocity_rmse_mm_s", "Velocity RMSE (mm/s)"),
-)
 
 
 def no_runs_message(folder: str | Path) -> str:
@@ -255,15 +239,6 @@ def _robot_section(robot: str, records: list[RunRecord], figs: Figures) -> list[
     return md + task.report_section(robot, mine, figs)
 
 
-def _section(title: str, text: Callable[[], str], note: str = "") -> list[str]:
-    try:
-        body = text()
-    except Exception as e:  # one broken table must not hide the others
-        warnings.warn(f"report section {title!r} failed: {e}", RuntimeWarning, stacklevel=2)
-        body = f"_Could not compute this section: {type(e).__name__}: {e}_"
-    return [f"## {title}", "", body, ""] + ([note, ""] if note else [])
-
-
 def _summary(source: Source) -> list[str]:
     """The report's opening lines: what was read, and what the errors are."""
     records = source.records
@@ -274,6 +249,15 @@ def _summary(source: Source) -> list[str]:
     metrics = f"`{HEADLINE_METRIC}`: {METRIC_KEYS[HEADLINE_METRIC]}"
     if has_metric(records, PAPER_METRIC, every=True):
         metrics += f"; `{PAPER_METRIC}`: the paper's metric, minimum test error over all epochs"
+    sizes = sorted({train_restarts_of(r) for r in records})
+    curve = []
+    if len(sizes) > 1:
+        named = ", ".join(f"{k} (all)" if k == 0 else str(k) for k in sizes)
+        curve = [
+            f"- train_restarts: {named}; the learning curve sets them side by side, every "
+            "other table reads each problem's runs of its largest training set (0, all "
+            "training restarts, where present)"
+        ]
     return [
         "# softsense experiment report",
         "",
@@ -287,117 +271,24 @@ def _summary(source: Source) -> list[str]:
         f"- robots: {', '.join(robots) or _MISSING}",
         f"- methods: {', '.join(methods) or _MISSING}",
         f"- seeds: {', '.join(map(str, seeds)) or _MISSING}",
+        *curve,
         "",
         f"Errors are mean squared errors of the normalised targets (lower is better); {metrics}.",
         "",
     ]
 
 
-def table_sections(records: list[RunRecord]) -> list[str]:
-    """Every table of the report, as Markdown lines (see the module docstring); a table whose
-    metric no run recorded is left out, and a table that fails becomes a one-line note."""
-    note = split_note(records)
-    refs = reference_names(records)
-    md = _section(
-        f"Table I: {HEADLINE_METRIC} (mean ± std over seeds)",
-        lambda: format_table(records, HEADLINE_METRIC),
-        note,
-    )
-    lacking = [r for r in records if r.metric(HEADLINE_METRIC) is None]
-    if lacking:
-        names = ", ".join(f"`runs/{r.robot}/{r.method}/tau{r.tau}/seed{r.seed}`" for r in lacking)
-        md += [f"_{len(lacking)} finished run(s) recorded no `{HEADLINE_METRIC}`: {names}._", ""]
-    if refs:
-        md += _section(
-            "Table I, reference predictors: each run's network beside the predictors fitted on "
-            "its training split (test error, mean ± std over seeds)",
-            lambda: format_references(records),
-            note,
-        )
-    if has_metric(records, PAPER_METRIC, every=True):
-        md += _section(
-            f"Table I (paper metric): {PAPER_METRIC} (mean ± std over seeds)",
-            lambda: format_table(records, PAPER_METRIC),
-            note,
-        )
-    for metric, title in ERROR_TABLES:
-        if has_metric(records, metric):
-            md += _section(
-                f"{title}: {metric} (mean ± std over seeds)",
-                lambda metric=metric: format_table(records, metric),
-                note,
-            )
-    definition = (
-        "improvement = (mean baseline - mean {ref}) / mean baseline over the {cells} both "
-        "methods have; p: paired t-test over the same {cells}; n: number of pairs."
-    )
-    md += _section(
-        f"Significance: {REFERENCE} vs each baseline per budget (paired t-test by seed)",
-        lambda: (
-            definition.format(ref=REFERENCE, cells="seeds")
-            + "\n\n"
-            + format_significance(compare(records, REFERENCE, HEADLINE_METRIC))
-        ),
-        note,
-    )
-    md += _section(
-        "Table III: all budgets pooled per robot (paired by budget and seed)",
-        lambda: (
-            definition.format(ref=REFERENCE, cells="(tau, seed) cells")
-            + "\n\n"
-            + format_significance(compare(records, REFERENCE, HEADLINE_METRIC, pooled=True))
-        ),
-        note,
-    )
-    if refs:
-        md += _section(
-            f"Table III, {REFERENCE} network vs the reference predictors on its own runs "
-            "(pooled per robot, paired by budget and seed)",
-            lambda: (
-                "baseline: "
-                + "; ".join(f"{n} = {REFERENCE_PREDICTORS.get(n, n)}" for n in refs)
-                + ".\n\n"
-                + format_significance(compare_to_references(records, refs))
-            ),
-            note,
-        )
-    gap = (
-        "(mean random - mean method) / (mean random - mean full) over the {cells} where the "
-        "method, random and full all have a run; 0 = random placement, 1 = every candidate "
-        "sensed."
-    )
-    md += _section(
-        "Gap closed per budget: (random - method) / (random - full)",
-        lambda: (
-            gap.format(cells="seeds")
-            + "\n\n"
-            + format_gap_table(gap_closed(records, HEADLINE_METRIC))
-        ),
-        note,
-    )
-    md += _section(
-        "Gap closed, all budgets pooled per robot",
-        lambda: (
-            gap.format(cells="(tau, seed) cells")
-            + "\n\n"
-            + format_gap_table(gap_closed(records, HEADLINE_METRIC, pooled=True))
-        ),
-        note,
-    )
-    return md
-
-
 def _text(md: list[str]) -> str:
     return "\n".join(md).rstrip() + "\n"
 
 
-def tables_markdown(source: Source | str | Path) -> str:
-    """Every table of the report of ``source`` (a `Source`, or a folder for
-    `archive.load_source`) as one Markdown document: the opening summary, the tables and the
+def tables_markdown(source: Source | str | Path | Sequence[str | Path]) -> str:
+    """Every table of the report of ``source`` (a `Source`, or one or several folders for
+    `archive.load_sources`) as one Markdown document: the opening summary, the tables and the
     skipped runs, no figures. Deterministic: the same runs give the same text, byte for byte,
     from their folders or from their archive."""
     if not isinstance(source, Source):
-        source = load_source(source)
+        source = load_sources(source)
     md = _summary(source)
     if not source.records:
         md += ["_No finished runs: nothing to report yet._", ""]
@@ -406,8 +297,25 @@ def tables_markdown(source: Source | str | Path) -> str:
     return _text(md + _skipped_section(source.skipped))
 
 
+def _curve_figures(records: list[RunRecord], figs: Figures) -> list[str]:
+    """The learning curve's figure per (problem, tau) with one (`learning_curve`)."""
+    md = ["## Learning curves", ""]
+    for problem, tau in sorted({(p, t) for p, _, t in curve_cells(records)}):
+        md += [
+            figs.draw(
+                f"{safe_name(problem)}_tau{tau}_learning_curve.png",
+                lambda p, problem=problem, tau=tau: learning_curve_plot(records, problem, tau, p),
+                f"{problem} learning curve tau={tau}",
+            ),
+            "",
+        ]
+    return md
+
+
 def write_report(
-    out: str | Path, path: str | Path | None = None, source: Source | None = None
+    out: str | Path | Sequence[str | Path],
+    path: str | Path | None = None,
+    source: Source | None = None,
 ) -> Path:
     """Write the experiment report of ``out`` and return the Markdown file's path.
 
@@ -418,12 +326,13 @@ def write_report(
     can be drawn from one), per robot: convergence per budget, theta evolution, placement
     pictures (seed 0), sensor contributions and the task's section (e.g. the latent traversal
     of the learned run). ``source``: the runs of ``out`` when the caller read them already
-    (`archive.load_source`).
+    (`archive.load_sources`). Several folders (a learning curve's grids) report as one, by
+    default into the first one, with the learning curve's figures.
     """
-    out = Path(out)
-    md_path = Path(path) if path is not None else out / "report.md"
+    folders = [out] if isinstance(out, (str, Path)) else list(out)
+    md_path = Path(path) if path is not None else Path(folders[0]) / "report.md"
     md_path.parent.mkdir(parents=True, exist_ok=True)
-    source = source if source is not None else load_source(out)
+    source = source if source is not None else load_sources(folders)
     records = source.records
     md = _summary(source)
     if not records:
@@ -436,9 +345,12 @@ def write_report(
             folder = md_path.parent / f"{md_path.stem}_files"
             folder.mkdir(parents=True, exist_ok=True)
             figs = Figures(folder, folder.name)
-            for robot in sorted({r.robot for r in records}):
+            if curve_cells(records):
+                md += _curve_figures(records, figs)
+            main = main_runs(records)
+            for robot in sorted({r.robot for r in main}):
                 try:
-                    md += _robot_section(robot, records, figs)
+                    md += _robot_section(robot, main, figs)
                 except Exception as e:  # a broken robot must not hide the others
                     warnings.warn(
                         f"report section {robot} failed: {e}", RuntimeWarning, stacklevel=2

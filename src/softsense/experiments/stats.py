@@ -34,16 +34,25 @@ import numpy as np
 
 # The method names and their table order live in the placement registry; FULL (every
 # candidate: its tau is N, the per-robot floor), RANDOM (what `gap_closed` measures from),
-# METHOD_ORDER and method_sort_key are importable from here too.
-from ..placement.methods import FULL, LEARNED, METHOD_ORDER, RANDOM, method_sort_key
+# ABLATIONS (of Algorithm 1), METHOD_ORDER and method_sort_key are importable from here too.
+from ..placement.methods import (
+    ABLATIONS,
+    FULL,
+    LEARNED,
+    METHOD_ORDER,
+    RANDOM,
+    method_sort_key,
+)
 from .records import RunRecord, flat_metrics, load_run, load_runs
 
 __all__ = [
+    "ABLATIONS",
     "FULL",
     "HEADLINE_METRIC",
     "METHOD_ORDER",
     "RANDOM",
     "REFERENCE",
+    "TRAIN_RESTARTS",
     "AggregateRow",
     "Comparison",
     "GapClosed",
@@ -58,8 +67,11 @@ __all__ = [
     "load_run",
     "load_runs",
     "method_sort_key",
+    "train_restarts_of",
 ]
 
+#: The `RunConfig` field of a learning curve: how many training restarts a run used (0: all).
+TRAIN_RESTARTS = "train_restarts"
 #: The headline metric of the tables (see `layout.METRIC_KEYS`).
 HEADLINE_METRIC = "test_error_at_best_val"
 #: Method that `compare` tests against the others by default.
@@ -135,6 +147,14 @@ class GapClosed:
     random_mean: float
     full_mean: float
     n: int = 0
+
+
+def train_restarts_of(record: RunRecord) -> int:
+    """The run's ``train_restarts`` setting (0 -- every training restart -- when its config does
+    not record one): runs of one identity that differ in it are points of a learning curve."""
+    config = record.config if isinstance(record.config, dict) else {}
+    value = config.get(TRAIN_RESTARTS)
+    return value if isinstance(value, int) and not isinstance(value, bool) else 0
 
 
 def _values(

@@ -18,6 +18,7 @@ import numpy as np
 
 from .figures import MISSING as _MISSING
 from .stats import (
+    ABLATIONS,
     FULL,
     HEADLINE_METRIC,
     AggregateRow,
@@ -31,6 +32,9 @@ from .stats import (
 
 __all__ = [
     "REFERENCE_PREDICTORS",
+    "ROBUSTNESS",
+    "format_phase1",
+    "format_robustness",
     "format_gap_table",
     "format_references",
     "format_significance",
@@ -49,6 +53,16 @@ REFERENCE_PREDICTORS = {
     "ridge_tau": "ridge, own sensors",
     "nn1_all": "1-NN, all candidates",
     "mean": "mean, no sensors",
+}
+#: Table IV's corruptions of the tau sensors' readings at evaluation time (``metrics.json``'s
+#: ``robustness``, flattened as ``robustness_<key>``), in column order, with their heading.
+ROBUSTNESS = {
+    "noise_1": "noise 1 %",
+    "noise_5": "noise 5 %",
+    "noise_10": "noise 10 %",
+    "dropout_mean": "dropout (mean)",
+    "dropout_worst": "dropout (worst)",
+    "bias_10": "bias 10 %",
 }
 _REFERENCE_METRIC = re.compile(r"ref_(?P<name>.+)_test_error$")
 #: The note under a table with runs split by trajectory (`split_note`).
@@ -216,7 +230,7 @@ def format_references(records: Iterable[RunRecord], digits: int = 3) -> str:
 def format_significance(comparisons: Sequence[Comparison], digits: int = 3) -> str:
     """Markdown table of `compare` rows: the paired means, the improvement
     (`stats.improvement` of those means, in %), the paired t-test's p-value and the number of
-    pairs ``n``."""
+    pairs ``n``; an ablation of Algorithm 1 (`placement.methods.ABLATIONS`) is labelled so."""
     if not comparisons:
         return "_No method shares seeds with the reference._"
     pooled = all(c.tau is None for c in comparisons)
@@ -228,7 +242,7 @@ def format_significance(comparisons: Sequence[Comparison], digits: int = 3) -> s
         imp = _MISSING if not np.isfinite(c.improvement) else f"{100 * c.improvement:+.1f} %"
         row = [c.robot] + ([] if pooled else [str(c.tau)])
         row += [
-            c.baseline,
+            f"{c.baseline} (ablation)" if c.baseline in ABLATIONS else c.baseline,
             str(c.n),
             num(c.reference_mean, digits),
             num(c.baseline_mean, digits),
@@ -255,3 +269,49 @@ def format_gap_table(gaps: Sequence[GapClosed]) -> str:
         for robot, tau in keys
     ]
     return md_table(["robot", *([] if pooled else ["tau"]), *methods], rows)
+
+
+def format_robustness(records: Iterable[RunRecord], digits: int = 3) -> str:
+    """Table IV as Markdown: per problem and tau (a ``###`` heading each), rows the methods
+    whose runs recorded a corruption of `ROBUSTNESS`, columns ``clean`` (the headline metric)
+    and each corruption's test error, ``mean ± std`` over seeds. "" when no run has one."""
+    records = list(records)
+    metrics = [HEADLINE_METRIC, *(f"robustness_{k}" for k in ROBUSTNESS)]
+    cells = [{(a.robot, a.tau, a.method): a for a in aggregate(records, m)} for m in metrics]
+    keys = sorted(
+        set().union(*(c.keys() for c in cells[1:])),
+        key=lambda k: (k[0], k[1], method_sort_key(k[2])),
+    )
+    md: list[str] = []
+    for problem, tau in sorted({(k[0], k[1]) for k in keys}):
+        rows = [
+            [key[2], *(_mean_std(c.get(key), digits) for c in cells)]
+            for key in keys
+            if key[:2] == (problem, tau)
+        ]
+        header = ["method", "clean", *ROBUSTNESS.values()]
+        md += [f"### {problem}, tau = {tau}", "", md_table(header, rows), ""]
+    return "\n".join(md).rstrip()
+
+
+def format_phase1(records: Iterable[RunRecord], digits: int = 3) -> str:
+    """How many of the tau sensors phase 1's rounding placed (``phase1_rounded``; greedy
+    selection added the rest), per problem and learned-like method, pooled over tau: runs,
+    mean ± std of ``phase1_rounded`` and the mean tau. "" when no run recorded it."""
+    got: dict[tuple[str, str], list[tuple[float, int]]] = defaultdict(list)
+    for r in records:
+        v = r.metric("phase1_rounded")
+        if v is not None:
+            got[(r.robot, r.method)].append((v, r.tau))
+    rows = []
+    for (problem, method), pairs in sorted(
+        got.items(), key=lambda kv: (kv[0][0], method_sort_key(kv[0][1]))
+    ):
+        a = np.array([v for v, _ in pairs], np.float64)
+        std = float(a.std(ddof=1)) if len(a) > 1 else 0.0
+        mean_tau = float(np.mean([t for _, t in pairs]))
+        placed = f"{num(float(a.mean()), digits)} ± {num(std, digits)}"
+        rows.append([problem, method, str(len(a)), placed, num(mean_tau, digits)])
+    if not rows:
+        return ""
+    return md_table(["robot", "method", "runs", "phase 1 placed", "mean tau"], rows)

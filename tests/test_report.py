@@ -398,3 +398,152 @@ def test_report_html_tags_are_balanced(grid):
     assert parser.errors == [] and parser.stack == []
     md = (grid / "report.md").read_text()
     assert parser.images == md.count("![") > 0
+
+
+# ----------------------------------------------------------------------------- issue 17 tables
+
+
+def _curve_grids(tmp_path):
+    """Three grids of a learning curve (train_restarts 2, 4 and 0 = all 12 restarts), each its
+    own folder as `softsense experiment --train-restarts K --out DIR_K` writes them: elephant2d
+    learned and random at tau 5, seeds 0 and 1; the error falls as the data grows."""
+    from .test_archive import fake_run
+
+    dirs = []
+    for k, size, learned in ((2, 2, 0.8), (4, 4, 0.6), (0, 12, 0.4)):
+        out = tmp_path / f"curve_k{k}"
+        for seed in (0, 1):
+            for method, value in (("learned", learned), ("random", learned + 0.3)):
+                fake_run(out, "elephant2d", method, 5, seed, value + 0.01 * seed,
+                         train_restarts=k, split_train_size=size)  # fmt: skip
+        dirs.append(out)
+    return dirs
+
+
+def test_learning_curve_table_from_several_folders_and_their_archive(tmp_path):
+    from softsense.experiments.archive import load_sources, write_archive
+    from softsense.experiments.report import tables_markdown
+
+    dirs = _curve_grids(tmp_path)
+    md = tables_markdown(dirs)
+    curve = md.split("## Learning curve", 1)[1].split("\n## ", 1)[0]
+    table = curve.split("### elephant2d, learned, tau = 5", 1)[1].split("###", 1)[0]
+    header = "| training restarts | train_restarts | n | network | mean, no sensors | "
+    header += "ridge, own sensors | 1-NN, all candidates |"
+    assert header in table
+    # fake_run's references: mean 0.9 + 0.01 seed, ridge 1.1 x the network, 1-NN(all) 0.7.
+    assert "| 2 | 2 | 2 | 0.805 ± 0.00707 | 0.905 ± 0.00707 | 0.886 ± 0.00778 | 0.7 ± 0 |" in table
+    assert "| 4 | 4 | 2 | 0.605 ± 0.00707 |" in table
+    assert "| 12 | 0 (all) | 2 | 0.405 ± 0.00707 |" in table
+    assert table.index("| 2 | 2 |") < table.index("| 4 | 4 |") < table.index("| 12 | 0 (all) |")
+    assert "### elephant2d, random, tau = 5" in curve
+    # Every other table reads the main data size only (train_restarts 0: all restarts).
+    table1 = md.split("## Table I:", 1)[1].split("\n## ", 1)[0]
+    assert "| elephant2d | 5 | **0.405 ± 0.00707** | 0.705 ± 0.00707 |" in table1
+    assert "- train_restarts: 0 (all), 2, 4; the learning curve sets them side by side" in md
+    # One archive of the three folders gives the same Markdown, byte for byte.
+    dest = write_archive(dirs, tmp_path / "results" / "curve")
+    assert tables_markdown(dest) == md
+    assert tables_markdown(load_sources([dest])) == md
+    header_row = (dest / "runs.csv").read_text().splitlines()[0].split(",")
+    assert "config.train_restarts" in header_row
+    meta = read_json(dest / "grid.json")
+    assert meta["runs"] == 12 and isinstance(meta["grid"], list) and len(meta["grid"]) == 3
+    # The folders in another order: the same text.
+    assert tables_markdown(dirs[::-1]) == md
+
+
+def test_one_grid_always_archives_train_restarts_and_has_no_curve(tmp_path):
+    from softsense.experiments.archive import write_archive
+    from softsense.experiments.report import tables_markdown
+
+    dirs = _curve_grids(tmp_path)
+    dest = write_archive(dirs[0], tmp_path / "arch")
+    rows = (dest / "runs.csv").read_text().splitlines()
+    column = rows[0].split(",").index("config.train_restarts")
+    assert {r.split(",")[column] for r in rows[1:]} == {"2"}  # shared, still a column
+    md = tables_markdown(dest)
+    assert "## Learning curve" not in md and "train_restarts:" not in md
+
+
+def test_two_folders_holding_the_same_run_are_refused(tmp_path):
+    from softsense.experiments.archive import load_sources
+
+    from .test_archive import fake_run
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        fake_run(out, "arm2d", "learned", 4, 0, 0.5)
+    with pytest.raises(ValueError, match="is in both") as err:
+        load_sources([a, b])
+    assert "\n" not in str(err.value) and "--train-restarts" in str(err.value)
+    with pytest.raises(ValueError, match="no folder given"):
+        load_sources([])
+
+
+def test_learning_curve_figure_in_the_folder_report(tmp_path):
+    dirs = _curve_grids(tmp_path)
+    md = write_report(dirs, path=tmp_path / "curve_report" / "report.md").read_text()
+    assert "## Learning curves" in md
+    png = tmp_path / "curve_report" / "report_files" / "elephant2d_tau5_learning_curve.png"
+    assert "](report_files/elephant2d_tau5_learning_curve.png)" in md
+    assert Image.open(png).size[0] > 100
+
+
+ROBUST = ("noise_1", "noise_5", "noise_10", "dropout_mean", "dropout_worst", "bias_10")
+
+
+def test_table_iv_rows_per_problem_and_tau(tmp_path):
+    from softsense.experiments.report import tables_markdown
+
+    from .test_archive import fake_run
+
+    out = tmp_path / "exp"
+    for seed in (0, 1):
+        for method, base in (("learned", 0.5), ("random", 1.0)):
+            rob = {k: base + 0.1 * (i + 1) + 0.02 * seed for i, k in enumerate(ROBUST)}
+            fake_run(out, "arm2d", method, 5, seed, base, robustness=rob)
+        fake_run(out, "arm2d", "qr", 5, seed, 0.8)  # no robustness: no row
+        fake_run(out, "arm2d", "learned", 4, seed, 0.6)  # tau 4 has none: no table
+    md = tables_markdown(out)
+    table4 = md.split("## Table IV: robustness", 1)[1].split("\n## ", 1)[0]
+    assert "### arm2d, tau = 5" in table4 and "tau = 4" not in table4
+    header = "| method | clean | noise 1 % | noise 5 % | noise 10 % | dropout (mean) | "
+    header += "dropout (worst) | bias 10 % |"
+    assert header in table4
+    row = "| learned | 0.5 ± 0 | 0.61 ± 0.0141 | 0.71 ± 0.0141 | 0.81 ± 0.0141 | 0.91 ± 0.0141 "
+    row += "| 1.01 ± 0.0141 | 1.11 ± 0.0141 |"
+    assert row in table4
+    assert "| random | 1 ± 0 | 1.11 ± 0.0141 |" in table4 and "| qr |" not in table4
+    plain = tmp_path / "plain"
+    fake_run(plain, "arm2d", "learned", 5, 0, 0.5)
+    assert "Table IV" not in tables_markdown(plain)
+
+
+def test_ablations_are_labelled_and_have_their_own_table(tmp_path):
+    from softsense.experiments.report import tables_markdown
+
+    from .test_archive import fake_run
+
+    out = tmp_path / "exp"
+    for seed, w in enumerate((0.0, 0.01, -0.02)):
+        fake_run(out, "arm2d", "learned", 5, seed, 0.5 + w, phase1_rounded=2 + seed)
+        fake_run(out, "arm2d", "greedy_only", 5, seed, 0.7 + 2 * w, phase1_rounded=0)
+        fake_run(out, "arm2d", "learned_theta", 5, seed, 0.4 + w, phase1_rounded=5)
+        fake_run(out, "arm2d", "random", 5, seed, 1.0 + w)
+    md = tables_markdown(out)
+    table3 = md.split("## Table III: all budgets pooled", 1)[1].split("\n## ", 1)[0]
+    assert "| arm2d | learned_theta (ablation) | 3 | 0.497 | 0.397 | -25.2 % |" in table3
+    assert "| arm2d | greedy_only (ablation) | 3 | 0.497 | 0.693 | +28.4 % |" in table3
+    assert "| arm2d | random | 3 |" in table3  # not an ablation: no label
+    ablations = md.split("## Ablations: learned vs its ablations", 1)[1].split("\n## ", 1)[0]
+    assert "random" not in ablations.split("|---|", 1)[1]
+    assert "| arm2d | learned_theta (ablation) | 3 |" in ablations
+    phase1 = md.split("## Phase 1's share of the placement", 1)[1].split("\n## ", 1)[0]
+    assert "| arm2d | learned | 3 | 3 ± 1 | 5 |" in phase1
+    assert "| arm2d | greedy_only | 3 | 0 ± 0 | 5 |" in phase1
+    plain = tmp_path / "plain"
+    fake_run(plain, "arm2d", "learned", 5, 0, 0.5)
+    fake_run(plain, "arm2d", "random", 5, 0, 1.0)
+    md = tables_markdown(plain)
+    assert "## Ablations" not in md and "Phase 1's share" not in md

@@ -52,6 +52,7 @@ REFERENCE_PREDICTORS = {
     "nn1_tau": "1-NN, own sensors",
     "ridge_tau": "ridge, own sensors",
     "nn1_all": "1-NN, all candidates",
+    "ridge_all": "ridge, all candidates",
     "mean": "mean, no sensors",
 }
 #: Table IV's corruptions of the tau sensors' readings at evaluation time (``metrics.json``'s

@@ -547,3 +547,21 @@ def test_ablations_are_labelled_and_have_their_own_table(tmp_path):
     fake_run(plain, "arm2d", "random", 5, 0, 1.0)
     md = tables_markdown(plain)
     assert "## Ablations" not in md and "Phase 1's share" not in md
+
+
+def test_the_report_command_takes_several_folders(tmp_path, capsys):
+    """``softsense report DIR_2 DIR_4 DIR_0 --format markdown`` prints the tables of the
+    folders as one (the learning curve), the same as `tables_markdown` of the list; and
+    ``--archive`` of several folders writes one archive."""
+    from softsense.cli import main
+    from softsense.experiments.report import tables_markdown
+
+    dirs = _curve_grids(tmp_path)
+    assert main(["report", *map(str, dirs), "--format", "markdown"]) == 0
+    out = capsys.readouterr().out
+    assert out == tables_markdown(dirs) and "## Learning curve" in out
+    dest = tmp_path / "results" / "curve"
+    assert main(["report", *map(str, dirs), "--archive", str(dest), "--format", "markdown"]) == 0
+    assert capsys.readouterr().out == out
+    assert main(["report", str(dest), str(dirs[0]), "--archive", str(tmp_path / "x")]) == 2
+    assert "is an archive already" in capsys.readouterr().err

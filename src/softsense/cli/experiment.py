@@ -83,8 +83,11 @@ def add_parsers(sub) -> None:
     )
     r.add_argument(
         "dir",
+        nargs="+",
         help="experiment folder (softsense experiment --out), its runs/ folder, any "
-        "folder below it down to one run folder, or an archive folder",
+        "folder below it down to one run folder, or an archive folder; several are reported "
+        "as one (a learning curve: one softsense experiment --train-restarts K --out DIR_K "
+        "each)",
     )
     r.add_argument(
         "--format",
@@ -129,21 +132,23 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from ..experiments.archive import is_archive, load_source, write_archive
+    from ..experiments.archive import is_archive, load_sources, write_archive
     from ..experiments.report import format_table, no_runs_message, tables_markdown, write_report
 
-    folder = Path(args.dir)
+    folders = [Path(d) for d in (args.dir if isinstance(args.dir, list) else [args.dir])]
+    folder = folders[0]  # where a written report goes
     fmt, archive = getattr(args, "format", None), getattr(args, "archive", None)
-    if archive is not None and is_archive(folder):
+    archived = [f for f in folders if is_archive(f)]
+    if archive is not None and archived:
         raise ValueError(
-            f"{folder} is an archive already; --archive archives an experiment folder "
+            f"{archived[0]} is an archive already; --archive archives an experiment folder "
             "(the one given to softsense experiment --out)"
         )
-    source = load_source(folder)
+    source = load_sources(folders)
     if not source.records and not source.archive:
         raise ValueError(no_runs_message(folder))
     if archive is not None:
-        dest = write_archive(folder, archive, loaded=source)
+        dest = write_archive(folders, archive, loaded=source)
         print(
             f"archive: {dest / 'runs.csv'} and {dest / 'grid.json'} ({len(source.records)} runs)",
             file=sys.stderr if fmt == "markdown" else sys.stdout,
@@ -153,7 +158,7 @@ def cmd_report(args) -> int:
     if fmt == "markdown":
         sys.stdout.write(tables_markdown(source))
         return 0
-    path = write_report(folder, source=source)
+    path = write_report(folders, source=source)
     print(format_table(source.records))
     print(f"report: {path} (and {Path(path).with_suffix('.html')})")
     return 0

@@ -565,3 +565,28 @@ def test_the_report_command_takes_several_folders(tmp_path, capsys):
     assert capsys.readouterr().out == out
     assert main(["report", str(dest), str(dirs[0]), "--archive", str(tmp_path / "x")]) == 2
     assert "is an archive already" in capsys.readouterr().err
+
+
+def test_section_prints_only_the_named_tables(tmp_path, capsys):
+    """``--section HEADING`` keeps the ``## `` sections whose heading starts with HEADING, in
+    the report's order; a heading that matches nothing is a one-line error naming the
+    sections there are."""
+    from softsense.cli import main
+    from softsense.experiments.report import select_sections, tables_markdown
+
+    dirs = _curve_grids(tmp_path)
+    md = tables_markdown(dirs)
+    args = ["report", *map(str, dirs), "--format", "markdown"]
+    assert main([*args, "--section", "Learning curve", "--section", "Table I:"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("## Table I:") and "## Learning curve" in out
+    assert out.index("## Table I:") < out.index("## Learning curve")
+    assert "## Table III" not in out and "# softsense experiment report" not in out
+    assert out == select_sections(md, ["Table I:", "Learning curve"])
+    table1 = md.split("## Table I:", 1)[1].split("\n## ", 1)[0].rstrip()
+    assert select_sections(md, ["Table I:"]) == "## Table I:" + table1 + "\n"
+    assert main([*args, "--section", "Table IX"]) == 2
+    err = capsys.readouterr().err
+    assert "no report section starts with 'Table IX'" in err and len(err.splitlines()) == 1
+    assert main(["report", str(dirs[0]), "--section", "Table I:"]) == 2
+    assert "add --format markdown" in capsys.readouterr().err

@@ -97,6 +97,15 @@ def add_parsers(sub) -> None:
         "--archive); markdown: print every table as Markdown to stdout",
     )
     r.add_argument(
+        "--section",
+        action="append",
+        default=None,
+        metavar="HEADING",
+        help="with --format markdown: print only the sections whose heading starts with "
+        "HEADING (repeatable; e.g. --section 'Table I:' --section Targets), as README.md and "
+        "docs/results.md quote them",
+    )
+    r.add_argument(
         "--archive",
         default=None,
         metavar="FOLDER",
@@ -133,7 +142,13 @@ def cmd_experiment(args) -> int:
 
 def cmd_report(args) -> int:
     from ..experiments.archive import is_archive, load_sources, write_archive
-    from ..experiments.report import format_table, no_runs_message, tables_markdown, write_report
+    from ..experiments.report import (
+        format_table,
+        no_runs_message,
+        select_sections,
+        tables_markdown,
+        write_report,
+    )
 
     folders = [Path(d) for d in (args.dir if isinstance(args.dir, list) else [args.dir])]
     folder = folders[0]  # where a written report goes
@@ -155,8 +170,12 @@ def cmd_report(args) -> int:
         )
         if fmt is None:
             return 0
+    sections = getattr(args, "section", None)
+    if sections and fmt != "markdown":
+        raise ValueError("--section selects tables of --format markdown; add --format markdown")
     if fmt == "markdown":
-        sys.stdout.write(tables_markdown(source))
+        md = tables_markdown(source)
+        sys.stdout.write(select_sections(md, sections) if sections else md)
         return 0
     path = write_report(folders, source=source)
     print(format_table(source.records))

@@ -297,6 +297,24 @@ def tables_markdown(source: Source | str | Path | Sequence[str | Path]) -> str:
     return _text(md + _skipped_section(source.skipped))
 
 
+def select_sections(md: str, headings: Sequence[str]) -> str:
+    """The ``## `` sections of ``md`` whose heading starts with one of ``headings`` (each
+    section from its heading to the next ``## ``), in the document's order, joined as one
+    document: what README.md and docs/results.md quote of a report. ValueError (one line)
+    naming the headings there are when one of ``headings`` matches no section."""
+    sections = ["## " + part for part in md.split("\n## ")[1:]]
+    titles = [s.splitlines()[0][3:] for s in sections]
+    missing = [h for h in headings if not any(t.startswith(h) for t in titles)]
+    if missing:
+        raise ValueError(
+            f"no report section starts with {missing[0]!r}; the sections are: " + "; ".join(titles)
+        )
+    chosen = [
+        s.rstrip() for s, t in zip(sections, titles) if any(t.startswith(h) for h in headings)
+    ]
+    return "\n\n".join(chosen) + "\n"
+
+
 def _curve_figures(records: list[RunRecord], figs: Figures) -> list[str]:
     """The learning curve's figure per (problem, tau) with one (`learning_curve`)."""
     md = ["## Learning curves", ""]

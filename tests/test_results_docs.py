@@ -8,7 +8,7 @@ docs/results.md and README.md quote tables only inside blocks of the form::
 
 The marker line names the command (one or several archive folders under ``results/``,
 relative to the repository root, and any option of ``softsense report`` other than
-``--archive``). The tests below run every block's command in-process from a committed archive
+``--archive``, e.g. ``--section HEADING``). The tests below run every block's command in-process from a committed archive
 (``runs.csv`` + ``grid.json``: reading it takes well under a second) and fail, naming the
 block, when its text is not exactly the command's output: a hand edit, or a table that the code
 or the archive changed since it was pasted. Refresh a block by pasting the command's output
@@ -315,6 +315,20 @@ def test_several_blocks_and_several_folders(planted):
     twice = "softsense report results/grid results/grid --format markdown"
     text = f"<!-- generated: {twice} -->\n{one}<!-- end generated -->\n"
     problems = document_problems(_doc(planted, text), planted)
+    assert len(problems) == 1 and "the command failed (exit 2)" in problems[0], problems
+
+
+def test_a_block_of_selected_sections(planted):
+    """A marker may pass ``--section``: the block is that part of the output only."""
+    command = f"{COMMAND} --section 'Table III'"
+    part = _output(planted, command)
+    assert part.startswith("## Table III") and part != _output(planted)
+    text = f"<!-- generated: {command} -->\n{part}<!-- end generated -->\n"
+    assert document_problems(_doc(planted, text), planted) == []
+    whole = text.replace(part, _output(planted))  # the whole report where one section belongs
+    assert len(document_problems(_doc(planted, whole), planted)) == 1
+    unknown = f"<!-- generated: {COMMAND} --section Nothing -->\nx\n<!-- end generated -->\n"
+    problems = document_problems(_doc(planted, unknown), planted)
     assert len(problems) == 1 and "the command failed (exit 2)" in problems[0], problems
 
 

@@ -8,11 +8,11 @@ docs/results.md and README.md quote tables only inside blocks of the form::
 
 The marker line names the command (one or several archive folders under ``results/``,
 relative to the repository root, and any option of ``softsense report`` other than
-``--archive``, e.g. ``--section HEADING``). The tests below run every block's command in-process from a committed archive
-(``runs.csv`` + ``grid.json``: reading it takes well under a second) and fail, naming the
-block, when its text is not exactly the command's output: a hand edit, or a table that the code
-or the archive changed since it was pasted. Refresh a block by pasting the command's output
-between its two marker lines.
+``--archive``, e.g. ``--section HEADING``). The tests below run every block's command
+in-process from a committed archive (``runs.csv`` + ``grid.json``: reading it takes well under
+a second) and fail, naming the block, when its text is not exactly the command's output: a hand
+edit, or a table that the code or the archive changed since it was pasted. Refresh a block by
+pasting the command's output between its two marker lines.
 """
 
 from __future__ import annotations

@@ -31,8 +31,9 @@ __all__ = [
     "main_runs",
 ]
 
-#: The reference predictors a learning curve shows beside the network, in column order.
-CURVE_REFERENCES = ("mean", "ridge_tau", "nn1_all")
+#: The reference predictors a learning curve shows beside the network, in column order (each
+#: only when some run of the table has it: ``ridge_all`` came later than the others).
+CURVE_REFERENCES = ("mean", "ridge_tau", "nn1_all", "ridge_all")
 #: The metric that says how many training restarts (or items) a run used.
 TRAIN_SIZE = "split_train_size"
 
@@ -97,6 +98,12 @@ def format_learning_curve(records: Iterable[RunRecord], digits: int = 3) -> str:
     cells = curve_cells(records)
     md = []
     for (problem, method, tau), by_k in cells.items():
+        runs_of_cell = [r for runs in by_k.values() for r in runs]
+        refs = [
+            n
+            for n in CURVE_REFERENCES
+            if any(r.metric(f"ref_{n}_test_error") is not None for r in runs_of_cell)
+        ]
         rows = []
         for k, runs in sorted(by_k.items(), key=lambda kv: _order(*kv)):
             sizes = _sizes(runs)
@@ -106,11 +113,11 @@ def format_learning_curve(records: Iterable[RunRecord], digits: int = 3) -> str:
                     f"{k} (all)" if k == 0 else str(k),
                     str(_stats(runs, HEADLINE_METRIC)[2]),
                     _mean_std(runs, HEADLINE_METRIC, digits),
-                    *(_mean_std(runs, f"ref_{n}_test_error", digits) for n in CURVE_REFERENCES),
+                    *(_mean_std(runs, f"ref_{n}_test_error", digits) for n in refs),
                 ]
             )
         header = ["training restarts", "train_restarts", "n", "network"]
-        header += [REFERENCE_PREDICTORS[n] for n in CURVE_REFERENCES]
+        header += [REFERENCE_PREDICTORS[n] for n in refs]
         md += [f"### {problem}, {method}, tau = {tau}", "", md_table(header, rows), ""]
     return "\n".join(md).rstrip()
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from softsense.data import generate
 from softsense.sim import ModelBuilder
 
 wp.config.quiet = True
@@ -38,3 +39,12 @@ def block_scene(
 @pytest.fixture(params=[2, 3], ids=["2d", "3d"])
 def dim(request) -> int:
     return request.param
+
+
+@pytest.fixture(scope="module")
+def motion_store(tmp_path_factory) -> str:
+    """A biped2d motion store of the smoke profile (a test module with a ``motion_store`` of
+    its own overrides it)."""
+    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
+    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
+    return str(path)

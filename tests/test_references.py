@@ -23,6 +23,8 @@ from softsense.experiments.references import (
 )
 from softsense.experiments.train import train_run
 
+from .run_helpers import tiny_run
+
 SPLITS = ("train", "val", "test")
 BREAKDOWN = (
     "position_rmse_mm",
@@ -226,22 +228,8 @@ def test_nn1_on_every_candidate_is_nn1_tau_of_the_full_placement():
 # ----------------------------------------------------------------------------- runs
 
 
-@pytest.fixture(scope="module")
-def motion_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
-    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
-    return str(path)
-
-
-def _cfg(data: str, method: str) -> RunConfig:
-    return RunConfig(
-        robot="biped2d", method=method, budget=3, seed=0, data=data, epochs=2,
-        warmup_epochs=1, max_sparsify_epochs=1, batch_size=4, split_seed=0,
-    )  # fmt: skip
-
-
 def test_every_run_scores_the_references_and_its_own_breakdown(motion_store, tmp_path):
-    runs = {m: train_run(_cfg(motion_store, m), tmp_path / m) for m in ("random", "qr")}
+    runs = {m: train_run(tiny_run(motion_store, m), tmp_path / m) for m in ("random", "qr")}
     for method, metrics in runs.items():
         refs = metrics["references"]
         assert list(refs) == list(REFERENCES)
@@ -266,7 +254,7 @@ def test_every_run_scores_the_references_and_its_own_breakdown(motion_store, tmp
 
 
 def test_the_network_breakdown_matches_its_headline_error(motion_store, tmp_path):
-    metrics = train_run(_cfg(motion_store, "random"), tmp_path / "run")
+    metrics = train_run(tiny_run(motion_store, "random"), tmp_path / "run")
     assert metrics["model_epoch"] == metrics["best_epoch"]
     assert metrics["test_error_at_best_val"] == pytest.approx(
         (metrics["test_position_error"] + metrics["test_velocity_error"]) / 2, rel=1e-5

@@ -28,6 +28,8 @@ from softsense.experiments.tasks.tensors import run_split
 from softsense.experiments.train import train_run
 from softsense.placement import Placement
 
+from .run_helpers import tiny_run
+
 DIM = 1  # 2 reading channels (strain, rate) and 1 rest coordinate per candidate
 
 
@@ -180,23 +182,9 @@ def test_a_large_placement_drops_a_fixed_subset_of_twenty():
 # ----------------------------------------------------------------------------- runs
 
 
-@pytest.fixture(scope="module")
-def motion_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
-    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
-    return str(path)
-
-
-def _cfg(data: str, method: str) -> RunConfig:
-    return RunConfig(
-        robot="biped2d", method=method, budget=3, seed=0, data=data, epochs=2,
-        warmup_epochs=1, max_sparsify_epochs=1, batch_size=4, split_seed=0,
-    )  # fmt: skip
-
-
 @pytest.mark.parametrize("method", ["learned", "random", "full"])
 def test_every_run_scores_the_six_corruptions(motion_store, tmp_path, method):
-    metrics = train_run(_cfg(motion_store, method), tmp_path / "run")
+    metrics = train_run(tiny_run(motion_store, method), tmp_path / "run")
     stored = read_json(tmp_path / "run" / "metrics.json")["robustness"]
     assert stored == metrics["robustness"] and list(stored) == list(KEYS)
     for key, value in stored.items():
@@ -210,7 +198,7 @@ def test_no_corruption_scores_the_runs_headline_exactly(
 ):
     """The placement mask and the restored readings are the run's: noise 0 is its headline."""
     monkeypatch.setattr(robustness_module, "NOISE_LEVELS", {"noise_0": 0.0, **NOISE_LEVELS})
-    metrics = train_run(_cfg(motion_store, method), tmp_path / "run")
+    metrics = train_run(tiny_run(motion_store, method), tmp_path / "run")
     assert list(metrics["robustness"]) == ["noise_0", *KEYS]
     assert metrics["robustness"]["noise_0"] == metrics["test_error_at_best_val"]
     assert metrics["robustness"]["noise_10"] != metrics["test_error_at_best_val"]
@@ -232,7 +220,7 @@ def test_a_tactile_run_scores_the_six_corruptions_of_its_sequences(tmp_path):
 def test_a_corrupted_test_split_changes_the_scores_not_the_placement(
     motion_store, tmp_path, monkeypatch
 ):
-    cfg = _cfg(motion_store, "learned")
+    cfg = tiny_run(motion_store, "learned")
     clean = train_run(cfg, tmp_path / "clean")
     items = run_split(cfg).items["test"]
     original = DatasetStore.load_verified

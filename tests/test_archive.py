@@ -411,3 +411,32 @@ def test_run_grid_leaves_an_archive(tmp_path, monkeypatch):
     assert [r.metric("test_error_at_best_val") for r in records] == [0.25, 1.25]
     meta = json.loads((tmp_path / "exp" / "archive" / "grid.json").read_text())
     assert meta["grid"]["methods"] == ["random"] and "out" not in meta["grid"]
+
+
+def test_a_run_records_the_commit_of_the_code_that_trained_it(motion_store, tmp_path):
+    """``metrics.json["code_commit"]`` is the git commit of the softsense source (here a git
+    checkout: ``git rev-parse HEAD`` of the package's folder), and the archive keeps it per
+    run, so a table over runs of several sessions can say which code trained which run."""
+    import subprocess
+
+    import softsense
+    from softsense.experiments.layout import code_commit
+    from softsense.experiments.train import train_run
+
+    from .run_helpers import tiny_run
+
+    git = subprocess.run(
+        ["git", "rev-parse", "HEAD"],
+        cwd=Path(softsense.__file__).parent,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    head = git.stdout.strip() if git.returncode == 0 else None  # None: not a git checkout
+    assert code_commit() == head and (head is None or len(head) == 40)
+    out = tmp_path / "grid"
+    metrics = train_run(tiny_run(motion_store, "random"), run_dir(out, "biped2d", "random", 3, 0))
+    assert metrics["code_commit"] == head
+    dest = write_archive(out, tmp_path / "results" / "one")
+    (row,) = csv.DictReader((dest / "runs.csv").open())
+    assert row.get("code_commit", "") == (head or "")

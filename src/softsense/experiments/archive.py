@@ -36,12 +36,12 @@ import csv
 import io
 import json
 import math
-import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from .layout import code_commit as _git_commit  # the writer's commit, in grid.json
 from .layout import finished_runs, read_json, run_folders
 from .stats import (
     TRAIN_RESTARTS,
@@ -218,23 +218,6 @@ def archive_table(records: list[RunRecord]) -> tuple[str, dict[str, str], dict[s
     for row in rows:
         writer.writerow([_cell(row.get(c), kinds[c]) for c in columns])
     return text.getvalue(), kinds, shared
-
-
-def _git_commit() -> str | None:
-    """The git commit of the softsense source that runs this, or None (no checkout or git)."""
-    try:
-        done = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    commit = done.stdout.strip()
-    return commit if done.returncode == 0 and len(commit) == 40 else None
 
 
 def _finished_at(folders: list[Path]) -> str | None:

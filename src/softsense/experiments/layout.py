@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import subprocess
 from pathlib import Path
 
 #: Keys of ``metrics.json``.
@@ -71,6 +72,8 @@ METRIC_KEYS = {
     "split_train_size": "training restarts (or items) used (train_restarts, else all drawn)",
     "epochs": "number of epochs trained",
     "wall_s": "wall-clock seconds of the run",
+    "code_commit": "git commit of the softsense source that finished the run (None outside a "
+    "git checkout)",
 }
 # ``contributions`` (Fig. 4 of the paper): for each selected sensor k (in placement order), the
 # test error of the trained model when sensor k alone is removed from the placement ("all but
@@ -160,3 +163,22 @@ def load_problem(err: BaseException) -> str:
 
 def read_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
+
+
+def code_commit() -> str | None:
+    """The git commit of the softsense source that runs this, or None (not a git checkout, or
+    no git): what a run records in ``metrics.json`` as ``code_commit`` and an archive in
+    ``grid.json``, so a table can say which code trained its runs."""
+    try:
+        done = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = done.stdout.strip()
+    return commit if done.returncode == 0 and len(commit) == 40 else None

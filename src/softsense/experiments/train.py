@@ -58,7 +58,7 @@ from ..placement.methods import FixedPlacement, PlacementMethod, make_method
 from ..placement.placement import Placement
 from ..text import one_line
 from .config import RunConfig
-from .layout import load_problem, write_json
+from .layout import code_commit, load_problem, write_json
 from .progress import Progress
 from .tasks import TaskData, latent_traversal, make_task
 
@@ -398,6 +398,7 @@ def _finish(cfg, method, folder, task, model, learner, data, curves, wall, kept)
         "final_test_error": final_test_error,
         "epochs": len(phase),
         "wall_s": float(wall),
+        "code_commit": code_commit(),
     }
     metrics["model_epoch"] = best  # the network of model.pt (see the module docstring)
     metrics.update(data.split.record())  # what was held out: split_unit, split_val, ...

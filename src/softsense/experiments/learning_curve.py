@@ -18,9 +18,7 @@ from collections import defaultdict
 from collections.abc import Iterable
 from pathlib import Path
 
-import numpy as np
-
-from .stats import HEADLINE_METRIC, RunRecord, method_sort_key, train_restarts_of
+from .stats import HEADLINE_METRIC, RunRecord, mean_std, method_sort_key, train_restarts_of
 from .tables import REFERENCE_PREDICTORS, md_table, num
 
 __all__ = [
@@ -78,11 +76,9 @@ def _order(k: int, runs: list[RunRecord]) -> tuple[float, int]:
 
 
 def _stats(runs: list[RunRecord], metric: str) -> tuple[float, float, int]:
-    """(mean, std with ddof 1 (0 for one seed), n) of ``metric`` over ``runs``; nan without."""
-    a = np.array([v for r in runs if (v := r.metric(metric)) is not None], np.float64)
-    if not len(a):
-        return float("nan"), float("nan"), 0
-    return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0, len(a)
+    """(mean, std, n) of ``metric`` over the ``runs`` that have it (`stats.mean_std`)."""
+    values = [v for r in runs if (v := r.metric(metric)) is not None]
+    return (*mean_std(values), len(values))
 
 
 def _mean_std(runs: list[RunRecord], metric: str, digits: int) -> str:

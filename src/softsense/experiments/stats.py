@@ -66,6 +66,7 @@ __all__ = [
     "improvement",
     "load_run",
     "load_runs",
+    "mean_std",
     "method_sort_key",
     "train_restarts_of",
 ]
@@ -169,7 +170,9 @@ def _values(
     return out
 
 
-def _stats(values: Sequence[float]) -> tuple[float, float]:
+def mean_std(values: Sequence[float]) -> tuple[float, float]:
+    """(mean, standard deviation) of ``values``: the sample std (``ddof=1``) of two or more,
+    0.0 of one, nan and nan of none -- what every "mean ± std over seeds" of a table is."""
     a = np.asarray(values, np.float64)
     if len(a) == 0:
         return math.nan, math.nan
@@ -186,7 +189,7 @@ def aggregate(records: Iterable[RunRecord], metric: str = HEADLINE_METRIC) -> li
     for (robot, tau, method), by_seed in _values(records, metric).items():
         seeds = tuple(sorted(by_seed))
         values = tuple(by_seed[s] for s in seeds)
-        mean, std = _stats(values)
+        mean, std = mean_std(values)
         rows.append(AggregateRow(robot, tau, method, len(values), mean, std, seeds, values))
     rows.sort(key=lambda r: (r.robot, r.tau, method_sort_key(r.method)))
     return rows

@@ -27,6 +27,7 @@ from .stats import (
     RunRecord,
     aggregate,
     flat_metrics,
+    mean_std,
     method_sort_key,
 )
 
@@ -143,9 +144,8 @@ def _full_rows(rows: Iterable[AggregateRow]) -> dict[str, AggregateRow]:
             continue
         values = tuple(v for r in rs for v in r.values)
         seeds = tuple(s for r in rs for s in r.seeds)
-        a = np.asarray(values)
-        std = float(a.std(ddof=1)) if len(a) > 1 else 0.0
-        out[robot] = AggregateRow(robot, -1, FULL, len(a), float(a.mean()), std, seeds, values)
+        mean, std = mean_std(values)
+        out[robot] = AggregateRow(robot, -1, FULL, len(values), mean, std, seeds, values)
     return out
 
 
@@ -308,11 +308,10 @@ def format_phase1(records: Iterable[RunRecord], digits: int = 3) -> str:
     for (problem, method), pairs in sorted(
         got.items(), key=lambda kv: (kv[0][0], method_sort_key(kv[0][1]))
     ):
-        a = np.array([v for v, _ in pairs], np.float64)
-        std = float(a.std(ddof=1)) if len(a) > 1 else 0.0
+        mean, std = mean_std([v for v, _ in pairs])
         mean_tau = float(np.mean([t for _, t in pairs]))
-        placed = f"{num(float(a.mean()), digits)} ± {num(std, digits)}"
-        rows.append([problem, method, str(len(a)), placed, num(mean_tau, digits)])
+        placed = f"{num(mean, digits)} ± {num(std, digits)}"
+        rows.append([problem, method, str(len(pairs)), placed, num(mean_tau, digits)])
     if not rows:
         return ""
     return md_table(["robot", "method", "runs", "phase 1 placed", "mean tau"], rows)

@@ -142,16 +142,15 @@ def _check_locked(data: TaskData) -> None:
     """Refuse data that holds the test split where only training and validation may be seen."""
     if "test" in data.points or "test" in data.targets:
         raise ValueError(
-            "the test split is locked until training ends; pass data without it "
-            "(TaskData.without_split('test'))"
+            "the test split is locked until training ends; pass the data of "
+            "LearningTask.load (training and validation splits only)"
         )
 
 
 def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dict | None:
     bar.phase("loading data")
     task = make_task(cfg.task)
-    data = task.load(cfg)  # training and validation only: the test split is locked
-    _check_locked(data)
+    data = task.load(cfg)  # training and validation only (`_build` refuses a test split)
     if cfg.noise > 0:
         _noisy_eval_split(data, "val", cfg)
     ckpt = folder / "checkpoint.pt"

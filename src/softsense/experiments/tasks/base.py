@@ -63,14 +63,6 @@ class TaskData:
             targets={**self.targets, name: targets},
         )
 
-    def without_split(self, name: str) -> TaskData:
-        """A copy without split ``name`` (e.g. the selection view of scored data)."""
-        return replace(
-            self,
-            points={k: v for k, v in self.points.items() if k != name},
-            targets={k: v for k, v in self.targets.items() if k != name},
-        )
-
 
 class LearningTask:
     """One learning task: a registry entry of `softsense.experiments.tasks` (``TASKS``).

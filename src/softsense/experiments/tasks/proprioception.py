@@ -95,10 +95,7 @@ class ProprioceptionTask(LearningTask):
             scaled,
             d,
             train.reading_norm,
-            {
-                "target_norm": train.target_norm,
-                "position_std": np.asarray(train.target_norm.std[:d], np.float64),
-            },
+            {"target_norm": train.target_norm},
             split,
         )
 

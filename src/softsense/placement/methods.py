@@ -210,25 +210,17 @@ class LearnedThetaPlacement(LearnedPlacement):
         return placement
 
 
-class GreedyOnlyPlacement:
+class GreedyOnlyPlacement(LearnedPlacement):
     """The greedy-only ablation (`RandomMaskLearner`): the network trains Algorithm 1's
     phase 0 + 1 budget (``warmup_epochs + max_sparsify_epochs``) on random masks, W never
     trains, then greedy forward selection from the empty set picks the tau sensors (the run's
     training-split ``score``) and the network fine-tunes for ``epochs``: a run trains
-    `CoLearningConfig.max_epochs` epochs, as a fixed placement does. Its metrics add
-    ``phase1_rounded`` = 0 and ``padded`` = tau (greedy chose every sensor) and
-    ``random_mask_epochs``."""
+    `CoLearningConfig.max_epochs` epochs, as a fixed placement does (Algorithm 1's budget and
+    epoch cap, always reached). Its metrics add ``phase1_rounded`` = 0 and ``padded`` = tau
+    (greedy chose every sensor) and ``random_mask_epochs``."""
 
     name = GREEDY_ONLY
-    preparing = "building"
-    fine_tunes = True
-    fixed_length = True
-
-    def budget(self, requested: int, n: int) -> int:
-        return requested
-
-    def most_epochs(self, warmup: int, sparsify: int, epochs: int) -> int:
-        return warmup + sparsify + epochs
+    fixed_length = True  # no phase 1 to stop early
 
     def learner(self, model, task_loss, config, data, seed, score=None) -> CoLearner:
         from .ablations import RandomMaskLearner

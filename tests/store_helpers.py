@@ -1,4 +1,5 @@
-"""Start a `softsense data generate` run in a subprocess and SIGKILL it mid-way."""
+"""Store helpers of the data tests: the fields a motion store has, and a `softsense data generate`
+run in a subprocess SIGKILLed mid-way."""
 
 from __future__ import annotations
 
@@ -10,6 +11,22 @@ import time
 
 import numpy as np
 import zarr
+
+#: The per-item fields of a motion store of a fixed-controller profile (smoke, quick, paper),
+#: in store order: what every such store has had since the format was written.
+MOTION_ITEM_FIELDS = (
+    "readings",
+    "target_x",
+    "target_v",
+    "com",
+    "com_v",
+    "time",
+    "restart",
+    "iteration",
+    "loss",
+    "weights",
+    "adam",
+)
 
 
 def kill_after_first_item(args: list[str], store_path, timeout: float = 180.0) -> int:

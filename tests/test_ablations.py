@@ -13,7 +13,6 @@ import torch
 from torch import nn
 
 from softsense.cli import main
-from softsense.data import generate
 from softsense.experiments import RunConfig
 from softsense.experiments.layout import read_json
 from softsense.experiments.train import train_run
@@ -31,13 +30,6 @@ from softsense.placement.methods import (
 )
 
 TAU = 3
-
-
-@pytest.fixture(scope="module")
-def motion_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
-    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
-    return str(path)
 
 
 def _cfg(data: str, method: str, **kw) -> RunConfig:

@@ -10,19 +10,11 @@ import pytest
 import torch
 
 from softsense.cli import main
-from softsense.data import generate
 from softsense.experiments import GridConfig, RunConfig, plan_runs
 from softsense.experiments.layout import FILES, finished_runs, read_json
 from softsense.experiments.tasks import make_task
 from softsense.experiments.train import train_run
 from softsense.placement import Placement
-
-
-@pytest.fixture(scope="module")
-def motion_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
-    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
-    return str(path)
 
 
 def _cfg(data: str, method: str = "learned", **kw) -> RunConfig:

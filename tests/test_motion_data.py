@@ -18,23 +18,9 @@ from softsense.data.motion import PROFILES
 from softsense.robots import make_robot
 from softsense.sim.adjoint import CheckpointedRollout
 
-from .store_helpers import assert_stores_identical, kill_after_first_item
+from .store_helpers import MOTION_ITEM_FIELDS, assert_stores_identical, kill_after_first_item
 
-FIELDS = (
-    "readings",
-    "target_x",
-    "target_v",
-    "com",
-    "com_v",
-    "time",
-    "restart",
-    "iteration",
-    "loss",
-    "weights",
-    "adam",
-    "checksum",
-    "done",
-)
+FIELDS = (*MOTION_ITEM_FIELDS, "checksum", "done")
 
 
 @pytest.mark.parametrize("name", ["biped2d", "arm2d"])

@@ -35,22 +35,10 @@ from softsense.data.motion import (
 from softsense.robots import make_robot
 from softsense.sim.adjoint import CheckpointedRollout
 
-from .store_helpers import assert_stores_identical
+from .store_helpers import MOTION_ITEM_FIELDS, assert_stores_identical
 
 #: The per-item fields of a motion store before varied controllers (and still without them).
-OLD_FIELDS = (
-    "readings",
-    "target_x",
-    "target_v",
-    "com",
-    "com_v",
-    "time",
-    "restart",
-    "iteration",
-    "loss",
-    "weights",
-    "adam",
-)
+OLD_FIELDS = MOTION_ITEM_FIELDS
 #: The keys of a profile in a fixed-controller store's settings (``asdict`` of the old class).
 OLD_PROFILE_KEYS = {
     "name",

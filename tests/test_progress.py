@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import pytest
 
-from softsense.data import generate
 from softsense.experiments import RunConfig
 from softsense.experiments.layout import read_json
 from softsense.experiments.progress import Progress, most_epochs
@@ -14,13 +13,6 @@ from softsense.experiments.train import train_run
 from softsense.placement.methods import LEARNED, LEARNED_RETRAIN, METHODS
 
 SETTINGS = dict(epochs=2, warmup_epochs=1, max_sparsify_epochs=3, batch_size=4)
-
-
-@pytest.fixture(scope="module")
-def motion_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
-    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
-    return str(path)
 
 
 def _cfg(method: str, data: str = "unused.zarr", **kw) -> RunConfig:

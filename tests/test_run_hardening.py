@@ -21,17 +21,9 @@ import pytest
 import torch
 
 from softsense.cli import main
-from softsense.data import generate
 from softsense.experiments import GridConfig, RunConfig, plan_runs, run_grid
 from softsense.experiments.layout import finished_runs, read_json, run_dir
 from softsense.experiments.train import train_run
-
-
-@pytest.fixture(scope="module")
-def motion_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "biped2d-motion-smoke.zarr"
-    generate("motion", str(path), profile="smoke", robot="biped2d", workers=1, progress=False)
-    return str(path)
 
 
 def _cfg(data: str, method: str = "random", **kw) -> RunConfig:

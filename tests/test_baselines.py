@@ -31,6 +31,7 @@ def _random_data(n: int = 7, d: int = 2, frames: int = 40, seed: int = 0) -> Pla
         readings=rng.normal(size=(frames, n, 2 * d)).astype(np.float32),
         rest_positions=rng.uniform(size=(n, d)),
         robot="toy",
+        targets=rng.normal(size=(frames, 3)),  # read by the supervised ridge_greedy only
     )
 
 

@@ -30,7 +30,7 @@ from softsense.placement import Placement
 SIX_RESTARTS = MotionProfile(
     "smoke6", restarts=MIN_RESTARTS, iterations=2, duration_s=0.02, frames=4, candidates=32
 )
-METHODS = ("learned", "random", "qr", "variance", "farthest_point", "full")
+METHODS = ("learned", "random", "qr", "variance", "farthest_point", "ridge_greedy", "full")
 #: The store fields a corrupted split's items get garbage in: the readings and the targets.
 CORRUPTED = ("readings", "target_x", "target_v", "com", "com_v")
 

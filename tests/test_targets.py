@@ -30,9 +30,21 @@ def _grid(out: Path, robots: dict[str, dict[str, float]], taus=(4, 5), **kw) -> 
     return out
 
 
-STRONG = {"qr": 0.8, "variance": 0.85, "farthest_point": 0.9, "greedy_only": 0.7}
+STRONG = {
+    "qr": 0.8,
+    "variance": 0.85,
+    "farthest_point": 0.9,
+    "ridge_greedy": 0.75,
+    "greedy_only": 0.7,
+}
 #: Strong baselines of a robot where only greedy_only beats learned's 0.95.
-ELEPHANT = {"qr": 1.2, "variance": 1.3, "farthest_point": 1.4, "greedy_only": 0.9}
+ELEPHANT = {
+    "qr": 1.2,
+    "variance": 1.3,
+    "farthest_point": 1.4,
+    "ridge_greedy": 1.0,
+    "greedy_only": 0.9,
+}
 
 
 def _rows(records) -> dict[str, object]:
@@ -90,8 +102,8 @@ def test_targets_met_missed_and_not_measurable(tmp_path):
         row = _find(rows, f"{problem}, tau = 5")
         assert row.status == "not measurable" and "no learned/random pairs" in row.missing
     assert split_table(load_source(out).records).splitlines()[2:] == [
-        "| arm2d | restart (39 runs) | yes |",
-        "| elephant2d | restart (39 runs) | yes |",
+        "| arm2d | restart (45 runs) | yes |",
+        "| elephant2d | restart (45 runs) | yes |",
     ]
 
 

@@ -63,7 +63,7 @@ MET, MISSED, NOT_MEASURABLE = "met", "missed", "not measurable"
 #: The paper's margins of learned over random, per robot (pooled improvement).
 PAPER_MARGINS = {"arm2d": 0.30, "arm3d": 0.30, "elephant2d": 0.10, "hexapod3d": 0.10}
 #: The baselines learned must match or beat on every robot.
-STRONG_BASELINES = ("qr", "variance", "farthest_point", "greedy_only")
+STRONG_BASELINES = ("qr", "variance", "farthest_point", "ridge_greedy", "greedy_only")
 #: The share of the random -> full gap learned must close on average over robots.
 GAP_TARGET = 0.60
 #: The reference predictors of its own runs learned must beat on every robot.

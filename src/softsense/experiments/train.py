@@ -92,9 +92,16 @@ def load_task_data(cfg: RunConfig) -> TaskData:
 
 
 def placement_data(cfg: RunConfig, data: TaskData) -> PlacementData:
-    """What a fixed strategy may look at: the training split's readings and the candidates."""
+    """What a fixed strategy may look at: the training split's readings, its targets (one row
+    per reading frame, `LearningTask.placement_targets`, for the supervised strategies) and
+    the candidates."""
     _check_locked(data)
-    return PlacementData(readings=data.readings_train, rest_positions=data.rest, robot=cfg.robot)
+    return PlacementData(
+        readings=data.readings_train,
+        rest_positions=data.rest,
+        robot=cfg.robot,
+        targets=make_task(cfg.task).placement_targets(data),
+    )
 
 
 def fixed_placement(cfg: RunConfig, data: TaskData) -> Placement:

@@ -4,8 +4,10 @@
 Algorithm 1 (`CoLearner` / `co_learn`: sparsify, round to exactly tau (`round_to_budget`, or
 `greedy_round`), fine-tune; shown on a planted problem in the tests to recover the informative
 sensors and beat random). The baselines of issue 5 (`baselines`: random, full, QR via
-PySensors, variance, farthest point, manual JSON) share one interface: ``make_strategy(name).fit(
-PlacementData(...), budget, seed) -> Placement``. `methods` is the registry of method names
+PySensors, variance, farthest point, manual JSON) and the supervised ``ridge_greedy``
+(`supervised`: greedy forward selection scored by a ridge reader of the training targets)
+share one interface: ``make_strategy(name).fit(PlacementData(...), budget, seed) ->
+Placement``. `methods` is the registry of method names
 (`METHODS`, `method_sort_key`) and wraps Algorithm 1 and the fixed strategies behind one
 interface for training runs (`make_method`).
 
@@ -27,6 +29,7 @@ _EXPORTS = {
     "PlacementStrategy": "baselines",
     "QRPlacement": "baselines",
     "RandomPlacement": "baselines",
+    "RidgeGreedyPlacement": "supervised",
     "VariancePlacement": "baselines",
     "make_strategy": "baselines",
     "CoLearner": "learned",

@@ -1,4 +1,5 @@
-"""The baseline placement strategies of issue 5: random, full, QR, variance, farthest point, manual.
+"""The baseline placement strategies of issue 5: random, full, QR, variance, farthest point, manual
+(and the supervised ``ridge_greedy`` of `supervised`, registered here).
 
 One interface for all of them, in the style of PySensors / scikit-learn: a strategy is an object
 with settings given to its constructor and a ``fit(data, budget, seed) -> Placement``; what it
@@ -23,6 +24,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .placement import Placement
+from .supervised import RidgeGreedyPlacement
 
 __all__ = [
     "STRATEGIES",
@@ -33,6 +35,7 @@ __all__ = [
     "PlacementStrategy",
     "QRPlacement",
     "RandomPlacement",
+    "RidgeGreedyPlacement",
     "VariancePlacement",
     "make_strategy",
 ]
@@ -48,11 +51,16 @@ class PlacementData:
             diagonal (d). Frames of all training trajectories may be stacked in any order.
         rest_positions: (N, d) rest positions of the candidates, metres.
         robot: the robot's name (copied into the `Placement`).
+        targets: (frames, m) float64 task targets of the training frames (row i belongs to
+            ``readings[i]``), in the task's normalised units, or None. Only the supervised
+            strategies (`supervised`, ``ridge_greedy``) read them; the others ignore them.
+            Any (frames, ...) array is flattened to (frames, m).
     """
 
     readings: np.ndarray
     rest_positions: np.ndarray
     robot: str = ""
+    targets: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.readings = np.asarray(self.readings, dtype=np.float32)
@@ -67,6 +75,20 @@ class PlacementData:
                 f"readings must be (frames, N={n}, C={2 * d}) for {n} candidates in {d}D, "
                 f"got {self.readings.shape}"
             )
+        if self.targets is not None:
+            t = np.asarray(self.targets, dtype=np.float64)
+            frames = self.readings.shape[0]
+            if t.ndim == 0 or t.shape[0] != frames:
+                raise ValueError(
+                    f"targets must have one row per frame of the readings ({frames}), "
+                    f"got shape {t.shape}"
+                )
+            t = t.reshape(frames, -1)
+            if t.shape[1] == 0 or not np.isfinite(t).all():
+                raise ValueError(
+                    f"targets must be finite with m >= 1 values per frame, got {t.shape}"
+                )
+            self.targets = t
 
     @property
     def num_candidates(self) -> int:
@@ -357,6 +379,7 @@ STRATEGIES: dict[str, type] = {
         QRPlacement,
         VariancePlacement,
         FarthestPointPlacement,
+        RidgeGreedyPlacement,
         ManualPlacement,
     )
 }

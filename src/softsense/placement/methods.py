@@ -6,8 +6,8 @@ A *method* is how a training run gets its tau sensors, behind one interface
 
 - `LearnedPlacement` -- Algorithm 1: the sensors are placed *while* the task network trains
   (warm-up, sparsify, round to exactly tau, fine-tune; `CoLearner`);
-- `FixedPlacement` -- a strategy of `baselines` (random, QR, variance, farthest point, manual,
-  full) is fitted on the training split first; its placement then trains the same network for
+- `FixedPlacement` -- a strategy of `baselines` (random, QR, variance, farthest point,
+  ridge_greedy, manual, full) is fitted on the training split first; its placement then trains the same network for
   as many epochs as Algorithm 1 may train in all (`CoLearningConfig.max_epochs`), so no
   baseline's network trains less than the learned one's.
 
@@ -91,9 +91,28 @@ LEARNED_RETRAIN = "learned_retrain"
 ABLATIONS = (LEARNED_THETA, GREEDY_ONLY, LEARNED_RETRAIN)
 #: Every placement method an experiment can compare, in the order help texts list them
 #: (the fixed ones are the strategies of `baselines.STRATEGIES`).
-METHODS = (LEARNED, *ABLATIONS, RANDOM, "qr", "variance", "farthest_point", MANUAL, FULL)
+METHODS = (
+    LEARNED,
+    *ABLATIONS,
+    RANDOM,
+    "qr",
+    "variance",
+    "farthest_point",
+    "ridge_greedy",
+    MANUAL,
+    FULL,
+)
 #: Preferred column order of the tables; unknown methods follow alphabetically, then ``full``.
-METHOD_ORDER = (LEARNED, *ABLATIONS, RANDOM, "qr", "variance", "farthest_point", MANUAL)
+METHOD_ORDER = (
+    LEARNED,
+    *ABLATIONS,
+    RANDOM,
+    "qr",
+    "variance",
+    "farthest_point",
+    "ridge_greedy",
+    MANUAL,
+)
 
 
 def method_sort_key(method: str) -> tuple[int, str]:

@@ -152,6 +152,12 @@ class LearningTask:
         training, for the final scores."""
         raise NotImplementedError
 
+    def placement_targets(self, data: TaskData) -> np.ndarray | None:
+        """(frames, m) float targets of the training split, row i belonging to row i of
+        ``data.readings_train``: what a supervised placement strategy (``ridge_greedy``)
+        fits. Default: None (the task gives none; such a strategy refuses it)."""
+        return None
+
     def build(self, cfg: RunConfig, data: TaskData, init_logit: float) -> nn.Module:
         """The task's network over ``data.num_candidates`` candidates (selection logits start
         at ``init_logit``)."""

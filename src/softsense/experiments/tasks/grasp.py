@@ -124,6 +124,17 @@ class GraspTask(LearningTask):
             frames = per_sensor_scaled({"test": frames}, data.info["sensor_scale"])["test"]
         return data.with_split("test", with_rest(frames, data.rest_scaled), labels)
 
+    def placement_targets(self, data: TaskData) -> np.ndarray:
+        """Each training frame's grasp target: (S T, 4) one-hot classes (grasp-shape) or
+        (S T, 1) standardised log10 E (grasp-stiffness). ``readings_train`` stacks the T
+        frames (after ``frame_stride``) of each of the S training grasps grasp by grasp, so
+        every target repeats T times."""
+        labels = data.targets["train"].numpy()
+        frames = data.points["train"].shape[1]  # (S, T, N, 3 d)
+        if self.classify:
+            labels = np.eye(4)[labels]
+        return np.repeat(labels.reshape(len(labels), -1), frames, axis=0)
+
     def build(self, cfg: RunConfig, data: TaskData, init_logit: float) -> nn.Module:
         from ...models import TactileLSTM
 

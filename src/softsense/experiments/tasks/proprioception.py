@@ -107,6 +107,12 @@ class ProprioceptionTask(LearningTask):
         test = FrameDataset(cfg.data, "test", splits=data.split.items)
         return data.with_split("test", with_rest(test.readings, data.rest_scaled), test.targets)
 
+    def placement_targets(self, data: TaskData) -> np.ndarray:
+        """(frames, N_t * 2 d) normalised body state of the training frames, flattened per
+        frame; ``readings_train`` holds the same frames in the same order."""
+        targets = data.targets["train"]
+        return targets.reshape(len(targets), -1).numpy()
+
     def build(self, cfg: RunConfig, data: TaskData, init_logit: float) -> nn.Module:
         from ...models import ProprioceptionVAE
 

@@ -192,7 +192,7 @@ def test_noise_is_fresh_in_training_and_fixed_for_scoring(motion_store, tmp_path
     data = load_task_data(cfg)
     assert "test" not in data.points  # locked until the run has trained
     clean = data.points["val"]
-    a, b = _noisy(clean, cfg), _noisy(clean, cfg)
+    a, b = _noisy(clean, cfg.noise), _noisy(clean, cfg.noise)
     d = clean.shape[-1] // 3
     diff = (a - clean)[..., : 2 * d]
     assert 0.005 < float(diff.std()) < 0.015  # 1 % of the (unit) channel std
@@ -203,3 +203,25 @@ def test_noise_is_fresh_in_training_and_fixed_for_scoring(motion_store, tmp_path
     assert noisy["test_error_at_best_val"] != clean_run["test_error_at_best_val"]
     with pytest.raises(ValueError, match="noise must be >= 0"):
         replace(cfg, noise=-0.1)
+
+
+def test_augment_noise_reaches_training_only(motion_store, tmp_path):
+    from softsense.experiments.train import load_task_data, training_noise
+
+    cfg = _cfg(motion_store, "random", noise=0.0)
+    assert cfg.augment_noise == 0.5  # proprioception's default (chosen on validation)
+    assert training_noise(replace(cfg, noise=0.3, augment_noise=0.4)) == pytest.approx(0.5)
+    assert training_noise(replace(cfg, augment_noise=0.0)) == 0.0
+    # The validation split is never augmented: with noise 0 it is the clean data.
+    data = load_task_data(cfg)
+    clean = load_task_data(replace(cfg, augment_noise=0.0))
+    assert torch.equal(data.points["val"], clean.points["val"])
+    augmented = train_run(cfg, tmp_path / "augmented")
+    plain = train_run(replace(cfg, augment_noise=0.0), tmp_path / "plain")
+    assert augmented["train_error"] != plain["train_error"]  # the minibatches differed
+    with pytest.raises(ValueError, match="augment_noise must be >= 0"):
+        replace(cfg, augment_noise=-0.1)
+    grasp = RunConfig(
+        robot="gripper2d", method="random", budget=3, seed=0, data="x", task="grasp-shape"
+    )
+    assert grasp.augment_noise == 0.0

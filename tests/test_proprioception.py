@@ -43,10 +43,9 @@ def test_kl_matches_torch_distributions():
     torch.testing.assert_close(kl_divergence(mean, log_var), expected)
 
 
-def test_learns_a_planted_low_dimensional_body_state():
-    """Targets are a fixed linear image of 3 hidden factors that sensors 0-4 read directly: the
-    VAE with those 5 sensors must explain almost all of the target variance."""
-    torch.set_num_threads(1)
+def _planted() -> tuple[torch.Tensor, torch.Tensor]:
+    """(600, 20, 6) points and (600, 10, 4) unit-variance targets, a fixed linear image of 3
+    hidden factors that sensors 0-4 read directly (the other sensors read noise)."""
     g = torch.Generator().manual_seed(0)
     factors = torch.randn(600, 3, generator=g)
     readings = torch.randn(600, 20, 4, generator=g) * 0.1
@@ -54,7 +53,43 @@ def test_learns_a_planted_low_dimensional_body_state():
     rest = torch.randn(20, 2, generator=g)
     pts = torch.cat([readings, rest.expand(600, 20, 2)], -1)
     targets = (factors @ torch.randn(3, 40, generator=g)).reshape(600, 10, 4)
-    targets = (targets - targets.mean(0)) / targets.std(0)
+    return pts, (targets - targets.mean(0)) / targets.std(0)
+
+
+def test_latent_sample_starts_near_its_mean_so_the_first_epochs_learn_the_signal():
+    """With a log-variance near 0 at initialisation the decoder's input is mostly noise and
+    it first learns the mean state (held-out MSE 0.91-0.94 after 2 epochs on the planted
+    problem); starting at `LOG_VAR_INIT` the same 2 epochs already explain > 15 %."""
+    from softsense.models.proprioception import LOG_VAR_INIT
+
+    torch.set_num_threads(1)
+    pts, targets = _planted()
+    mask = torch.zeros(20)
+    mask[:5] = 1.0
+    for seed in range(4):
+        torch.manual_seed(seed)
+        model = ProprioceptionVAE(20, 10, 2, latent=8)
+        model.select.fix(mask)
+        _, _, log_var = model(pts[:50])
+        assert float(torch.exp(0.5 * log_var).max()) < 2 * torch.exp(
+            torch.tensor(0.5 * LOG_VAR_INIT)
+        )
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        for _ in range(2):
+            for i in range(0, 500, 16):
+                opt.zero_grad()
+                proprioception_loss(model, pts[i : i + 16], targets[i : i + 16])[0].backward()
+                opt.step()
+        model.eval()
+        with torch.no_grad():
+            assert proprioception_loss(model, pts[500:], targets[500:])[1] < 0.85
+
+
+def test_learns_a_planted_low_dimensional_body_state():
+    """Targets are a fixed linear image of 3 hidden factors that sensors 0-4 read directly: the
+    VAE with those 5 sensors must explain almost all of the target variance."""
+    torch.set_num_threads(1)
+    pts, targets = _planted()
     torch.manual_seed(0)
     model = ProprioceptionVAE(20, 10, 2, latent=8)
     mask = torch.zeros(20)

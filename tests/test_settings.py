@@ -33,6 +33,7 @@ SETTINGS_ORDER = (
     "estimator", "init_theta", "batch_size", "lr", "w_r", "latent", "weight_decay", "split_seed",
     "noise",
     "rounding", "greedy_pool", "frame_stride", "reading_scale", "split_unit", "train_restarts",
+    "augment_noise",
 )  # fmt: skip
 # What `softsense experiment` passed as GridConfig.run before the flags were generated.
 OLD_CLI_RUN = {

@@ -152,6 +152,11 @@ class RunSettings:
       variance) still see the per-channel readings, where the sensors' sizes differ.
     - noise: training minibatches get fresh noise every step; the validation and test noise
       is drawn once per run (seeded), so every epoch is scored on the same readings.
+    - augment_noise: noise on the training readings only (a regulariser; its draws and the
+      read noise's add in variance). Proprioception's 0.5 was chosen on the validation split
+      of elephant2d's heldout-large store (random tau = 5, 3 split seeds, the network alone):
+      mean validation error 0.706 without, 0.694 with 0.5 (0.700 at 0.3 and at 1.0, before
+      the log-variance initialisation of `ProprioceptionVAE`); every seed improved.
     - split_unit, split_seed: a motion store's trajectories are the Adam iterations of a few
       restarts, one optimiser step apart; split by trajectory, every test rollout had a
       training rollout of its own restart next to it, and copying that neighbour scored
@@ -282,6 +287,15 @@ class RunSettings:
         "train on the first k training restarts of the split only (0: all; a learning curve; "
         "needs a split by restart)",
         bounds=_ints(0),
+    )
+    augment_noise: float | None = setting(
+        None,
+        "std of Gaussian noise added to the training minibatches' readings only, a fraction "
+        "of the channel std: a regulariser, never on the validation or test split (task "
+        "default)",
+        bounds=_floats(0.0, "a fraction of the channel std"),
+        cli_help="regulariser: Gaussian noise on the training readings only, fraction of "
+        "each channel's std (task default: 0.5 for proprioception, 0 for the tactile tasks)",
     )
 
 

@@ -43,6 +43,7 @@ computed from it: the task's pictures and predictions, the sensor contributions,
 from __future__ import annotations
 
 import functools
+import math
 import sys
 import time
 from dataclasses import asdict
@@ -193,7 +194,7 @@ def _train(cfg: RunConfig, folder: Path, bar, stop_after, bad_checkpoint) -> dic
         perm = torch.randperm(len(x_train), generator=gen)
         batches = [
             (
-                _noisy(x_train[perm[i : i + cfg.batch_size]], cfg, gen),
+                _noisy(x_train[perm[i : i + cfg.batch_size]], training_noise(cfg), gen),
                 y_train[perm[i : i + cfg.batch_size]],
             )
             for i in range(0, len(x_train), cfg.batch_size)
@@ -355,18 +356,26 @@ def _training_score(task, model, data: TaskData):
     return lambda mask: task.score(model, *subset(), mask)
 
 
+def training_noise(cfg: RunConfig) -> float:
+    """Std of the Gaussian noise on every training minibatch's readings, a fraction of the
+    channel std: the sensors' read noise (``cfg.noise``, which the validation and test
+    splits carry too) and the regulariser ``cfg.augment_noise`` (training only), independent
+    draws, so their variances add."""
+    return math.hypot(cfg.noise, cfg.augment_noise)
+
+
 def _noisy(
-    points: torch.Tensor, cfg: RunConfig, generator: torch.Generator | None = None
+    points: torch.Tensor, sigma: float, generator: torch.Generator | None = None
 ) -> torch.Tensor:
-    """Points with Gaussian read noise on the readings (the first 2 d features; readings are
-    normalised by their channel std, so sigma = ``cfg.noise``); the rest positions stay exact.
-    The noise comes from ``generator`` (None: torch's global generator; training passes the
-    learner's)."""
-    if cfg.noise <= 0:
+    """Points with Gaussian read noise of std ``sigma`` on the readings (the first 2 d
+    features; readings are normalised by their channel std, so sigma is a fraction of it);
+    the rest positions stay exact. The noise comes from ``generator`` (None: torch's global
+    generator; training passes the learner's); sigma 0 draws nothing."""
+    if sigma <= 0:
         return points
     channels = 2 * (points.shape[-1] // 3)
     noisy = points.clone()
-    noisy[..., :channels] += cfg.noise * torch.randn(
+    noisy[..., :channels] += sigma * torch.randn(
         (*points.shape[:-1], channels), generator=generator
     )
     return noisy
@@ -380,7 +389,7 @@ def _noisy_eval_split(data: TaskData, split: str, cfg: RunConfig) -> None:
     """Draw the read noise of ``split`` (val or test) once, from its own generator seeded by
     the run's seed (`EVAL_NOISE_SEEDS`), so reading the test split later changes no draw."""
     gen = torch.Generator().manual_seed(EVAL_NOISE_SEEDS[split] + cfg.seed)
-    data.points[split] = _noisy(data.points[split], cfg, gen)
+    data.points[split] = _noisy(data.points[split], cfg.noise, gen)
 
 
 def _finish(cfg, method, folder, task, model, learner, data, curves, wall, kept) -> dict:

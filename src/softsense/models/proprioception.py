@@ -1,7 +1,8 @@
 """Learned proprioception (paper Section V-B, Fig. 1c): PSFE -> VAE latent -> full body state.
 
 The PSFE pools the selected sensors' per-point features into a global feature; two linear maps
-give the mean and log-variance of a ``latent``-dimensional Gaussian (8 in the paper); a sample
+give the mean and log-variance of a ``latent``-dimensional Gaussian (8 in the paper; the
+log-variance starts near `LOG_VAR_INIT`); a sample
 (reparameterisation trick; the mean in eval mode) is decoded by an MLP with hidden layers 64 and
 128 into the positions and velocities of the N_t target particles, relative to the centre of
 mass and its velocity, normalised per channel. Loss = mean squared error + w_r KL(q || N(0, I)),
@@ -14,6 +15,14 @@ import torch
 from torch import nn
 
 from .psfe import PSFE, mlp
+
+#: Initial bias of the log-variance head: the latent sample starts with std e^-3 = 0.05. With
+#: PyTorch's default bias (log-variance about 0, std about 1) the reparameterised sample is
+#: mostly noise in the first epochs, so the decoder learns to predict the mean state and the
+#: best-validation epoch (about epoch 20 on held-out restarts) came before the latent carried
+#: the signal. Measured on elephant2d heldout-large, random tau = 5, 3 split seeds, validation
+#: split only: 0.714 -> 0.706 mean validation error, lower on every seed.
+LOG_VAR_INIT = -6.0
 
 
 class ProprioceptionVAE(nn.Module):
@@ -57,6 +66,8 @@ class ProprioceptionVAE(nn.Module):
         self.select = self.psfe.select  # Algorithm 1 finds the selection layer here
         self.to_mean = nn.Linear(features, latent)
         self.to_log_var = nn.Linear(features, latent)
+        with torch.no_grad():  # no random draw: every other parameter's init is unchanged
+            self.to_log_var.bias.fill_(LOG_VAR_INIT)
         self.decoder = mlp([latent, *decoder_hidden, num_targets * 2 * dim])
         self.num_targets, self.dim, self.latent = num_targets, dim, latent
 

@@ -42,6 +42,7 @@ class GraspTask(LearningTask):
         "batch_size": 8,
         "lr": 5e-4,
         "reading_scale": "sensor",
+        "augment_noise": 0.0,
     }
     #: Class labels (cross-entropy, error rate) or a standardised scalar (MSE).
     classify: bool = False

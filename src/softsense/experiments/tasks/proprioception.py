@@ -39,6 +39,7 @@ class ProprioceptionTask(LearningTask):
         "batch_size": 16,
         "lr": 1e-3,
         "reading_scale": "channel",
+        "augment_noise": 0.5,
     }
     metrics = (
         "test_position_rmse_mm",

@@ -36,6 +36,7 @@ PROPRIOCEPTION_DEFAULTS = {
     "batch_size": 16,
     "lr": 1e-3,
     "reading_scale": "channel",
+    "augment_noise": 0.5,
 }
 TACTILE_DEFAULTS = {
     "epochs": 60,
@@ -44,6 +45,7 @@ TACTILE_DEFAULTS = {
     "batch_size": 8,
     "lr": 5e-4,
     "reading_scale": "sensor",
+    "augment_noise": 0.0,
 }
 
 

@@ -353,6 +353,8 @@ class RunConfig:
         for key, value in task.defaults.items():  # None = the task's default
             if getattr(self, key) is None:
                 setattr(self, key, value)
+        if self.augment_noise is None:  # a task that does not choose one trains on clean data
+            self.augment_noise = 0.0
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
         if self.method == MANUAL and not self.manual:

@@ -11,8 +11,10 @@ relative to the repository root, and any option of ``softsense report`` other th
 ``--archive``, e.g. ``--section HEADING``). The tests below run every block's command
 in-process from a committed archive (``runs.csv`` + ``grid.json``: reading it takes well under
 a second) and fail, naming the block, when its text is not exactly the command's output: a hand
-edit, or a table that the code or the archive changed since it was pasted. Refresh a block by
-pasting the command's output between its two marker lines.
+edit, or a table that the code or the archive changed since it was written. Refresh every block
+with ``softsense report --refresh docs/results.md README.md`` (tests/test_doc_blocks.py tests
+it); the blocks are parsed by `softsense.experiments.doc_blocks`, the commands run here through
+``softsense.cli.main``, as a person would run them.
 """
 
 from __future__ import annotations
@@ -21,83 +23,21 @@ import contextlib
 import io
 import re
 import shlex
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from softsense.cli import build_parser, main
 from softsense.experiments.archive import RUNS_FILE, is_archive, write_archive
+from softsense.experiments.doc_blocks import Block, generated_blocks
 from softsense.experiments.layout import run_dir, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = (ROOT / "docs" / "results.md", ROOT / "README.md")
 #: Where committed archives live (issue 17: "committed under results/").
 RESULTS = "results"
-
-_START = re.compile(r"^<!-- generated: (?P<command>.*?) -->[ \t]*$")
-_END = re.compile(r"^<!-- end generated -->[ \t]*$")
-_ANY_MARKER = re.compile(r"<!-- (?:generated:|end generated)")
-
-
-@dataclass(frozen=True)
-class Block:
-    """One generated block of a document.
-
-    Attributes:
-        doc: the document.
-        line: the 1-based line of its ``<!-- generated: ... -->`` marker.
-        command: the command on the marker line (``softsense report ...``).
-        body: the text between the two marker lines (each line with its newline).
-    """
-
-    doc: Path
-    line: int
-    command: str
-    body: str
-
-    @property
-    def name(self) -> str:
-        return f"{self.doc.name}:{self.line} ({self.command})"
-
-
-def generated_blocks(doc: Path) -> tuple[list[Block], list[str]]:
-    """The generated blocks of ``doc``, and its malformed markers (one message each: a start
-    marker without its end, a start inside a block, an end without a start, a marker that is
-    not alone on its line). Read as bytes decoded as UTF-8, so line ends are compared as
-    written."""
-    lines = re.findall(r"[^\n]*\n|[^\n]+$", doc.read_bytes().decode("utf-8"))
-    blocks: list[Block] = []
-    problems: list[str] = []
-    open_at: int | None = None
-    command = ""
-    body: list[str] = []
-    for number, line in enumerate(lines, start=1):
-        text = line.rstrip("\r\n")
-        start, end = _START.match(text), _END.match(text)
-        if start:
-            if open_at is not None:
-                problems.append(
-                    f"{doc.name}:{number}: a generated block starts inside the block of line "
-                    f"{open_at}; close it with <!-- end generated -->"
-                )
-            open_at, command, body = number, start.group("command").strip(), []
-        elif end:
-            if open_at is None:
-                problems.append(f"{doc.name}:{number}: <!-- end generated --> without a start")
-            else:
-                blocks.append(Block(doc, open_at, command, "".join(body)))
-                open_at = None
-        else:
-            if _ANY_MARKER.search(text):
-                problems.append(
-                    f"{doc.name}:{number}: a generated-block marker must stand alone on its line"
-                )
-            if open_at is not None:
-                body.append(line)
-    if open_at is not None:
-        problems.append(f"{doc.name}:{open_at}: generated block without <!-- end generated -->")
-    return blocks, problems
+#: The command that rewrites every stale block (the failure message of a stale block names it).
+REFRESH = "softsense report --refresh docs/results.md README.md"
 
 
 def block_argv(block: Block, root: Path) -> tuple[list[str], list[str]]:
@@ -167,7 +107,7 @@ def block_problems(block: Block, root: Path) -> list[str]:
     if out != block.body:
         return [
             f"{block.name}: the block is not the command's output ({_first_difference(out, block.body)}); "
-            "paste the output between the markers"
+            f"run {REFRESH}"
         ]
     return []
 
@@ -288,6 +228,7 @@ def test_a_block_equal_to_the_output_passes_and_a_changed_one_fails(planted):
     assert len(problems) == 1
     assert problems[0].startswith(f"results.md:3 ({COMMAND}): the block is not the command's")
     assert f"output line {line + 1}" in problems[0]
+    assert problems[0].endswith(f"run {REFRESH}")  # and says how to refresh it
 
     # A missing trailing newline, or a line more, is a difference too (byte for byte).
     for body in (out.rstrip("\n") + "\n\n", out + "extra\n", out.replace("\n", "\r\n")):

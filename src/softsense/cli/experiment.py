@@ -79,11 +79,16 @@ def add_parsers(sub) -> None:
         "whose files cannot be read are listed in the report's 'Skipped runs' section. "
         "DIR may also be an archive (runs.csv and grid.json, written by --archive): its "
         "report has the tables and no figures. --format markdown prints every table to "
-        "stdout instead, the same text byte for byte from the run folders or their archive.",
+        "stdout instead, the same text byte for byte from the run folders or their archive. "
+        "--refresh DOC ... rewrites the generated blocks of documents instead (the tables "
+        "docs/results.md and README.md quote between <!-- generated: softsense report ... --> "
+        "and <!-- end generated -->) with their commands' output: softsense report --refresh "
+        "docs/results.md README.md.",
     )
     r.add_argument(
         "dir",
-        nargs="+",
+        nargs="*",
+        metavar="DIR",
         help="experiment folder (softsense experiment --out), its runs/ folder, any "
         "folder below it down to one run folder, or an archive folder; several are reported "
         "as one (a learning curve: one softsense experiment --train-restarts K --out DIR_K "
@@ -113,6 +118,32 @@ def add_parsers(sub) -> None:
         "run; grid.json: the grid's settings) into FOLDER, e.g. results/<grid>; no models, "
         "datasets or arrays",
     )
+    r.add_argument(
+        "--refresh",
+        nargs="+",
+        default=None,
+        metavar="DOC",
+        help="instead of reporting DIR: in each DOC (e.g. docs/results.md README.md), run the "
+        "command of every generated block (its <!-- generated: softsense report DIR ... "
+        "--format markdown [--section HEADING ...] --> line, DIR relative to --root) and "
+        "replace the block's text up to <!-- end generated --> by its output where they "
+        "differ; prints each block it changed (DOC:LINE refreshed) and how many of how many "
+        "were; a malformed block or a refused command stops it before anything is written",
+    )
+    r.add_argument(
+        "--check",
+        action="store_true",
+        help="with --refresh: write nothing; list the stale blocks and exit 1 if any is "
+        "(0 when every block is its command's output), e.g. in CI",
+    )
+    r.add_argument(
+        "--root",
+        default=None,
+        metavar="DIR",
+        help="with --refresh: the repository root, which the blocks' archive folders are "
+        "relative to (default: the current folder); DOC paths are relative to the current "
+        "folder",
+    )
     r.set_defaults(func=cmd_report)
 
 
@@ -140,16 +171,56 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def _refresh(args) -> int:
+    """``softsense report --refresh DOC ... [--check] [--root DIR]``."""
+    from ..experiments.doc_blocks import stale_blocks, write_blocks
+
+    wrong = [f"DIR {' '.join(args.dir)}"] if args.dir else []
+    wrong += [f"--{flag}" for flag in ("format", "section", "archive") if getattr(args, flag, None)]
+    if wrong:
+        raise ValueError(
+            f"--refresh takes documents only, not {', '.join(wrong)}: each block's command "
+            "names its own archive folders and sections"
+        )
+    root = Path(args.root) if args.root is not None else Path.cwd()
+    if not root.is_dir():
+        raise ValueError(f"--root {root} is not a folder (give the repository root)")
+    # Every document is read and every block rendered before anything is written, so a
+    # malformed block in the last document leaves the first ones as they were.
+    plans = [(Path(doc), *stale_blocks(Path(doc), root)) for doc in args.refresh]
+    total = sum(len(blocks) for _, blocks, _ in plans)
+    stale = [block.where for _, _, changes in plans for block, _ in changes]
+    if args.check:
+        for where in stale:
+            print(f"{where} is stale")
+        print(
+            f"{len(stale)} of {total} blocks stale"
+            + (f"; run softsense report --refresh {' '.join(args.refresh)}" if stale else "")
+        )
+        return 1 if stale else 0
+    for doc, _, changes in plans:
+        write_blocks(doc, changes)
+    for where in stale:
+        print(f"{where} refreshed")
+    print(f"{len(stale)} of {total} blocks refreshed")
+    return 0
+
+
 def cmd_report(args) -> int:
     from ..experiments.archive import is_archive, load_sources, write_archive
-    from ..experiments.report import (
-        format_table,
-        no_runs_message,
-        select_sections,
-        tables_markdown,
-        write_report,
-    )
+    from ..experiments.doc_blocks import report_markdown
+    from ..experiments.report import format_table, no_runs_message, write_report
 
+    if getattr(args, "refresh", None):
+        return _refresh(args)
+    extra = [f"--{flag}" for flag in ("check", "root") if getattr(args, flag, None)]
+    if extra:
+        raise ValueError(f"{' and '.join(extra)}: only with --refresh DOC")
+    if not args.dir:
+        raise ValueError(
+            "give DIR (an experiment folder or an archive) to report, or --refresh DOC to "
+            "rewrite a document's generated blocks (see softsense report --help)"
+        )
     folders = [Path(d) for d in (args.dir if isinstance(args.dir, list) else [args.dir])]
     folder = folders[0]  # where a written report goes
     fmt, archive = getattr(args, "format", None), getattr(args, "archive", None)
@@ -174,8 +245,7 @@ def cmd_report(args) -> int:
     if sections and fmt != "markdown":
         raise ValueError("--section selects tables of --format markdown; add --format markdown")
     if fmt == "markdown":
-        md = tables_markdown(source)
-        sys.stdout.write(select_sections(md, sections) if sections else md)
+        sys.stdout.write(report_markdown(source, sections))
         return 0
     path = write_report(folders, source=source)
     print(format_table(source.records))

@@ -243,7 +243,7 @@ def test_learned_retrain_finds_learneds_placement_and_restarts_from_the_fresh_ne
     # the network now is the fresh one, the generator and the optimiser start over
     state = learner.model.state_dict()
     for name, value in fresh.items():
-        if name != "select.fixed_mask":
+        if name not in ("select.fixed_mask", "select._extra_state"):  # the placement (fixed)
             assert torch.equal(state[name], value), name
     assert torch.equal(learner.generator.get_state(), torch.Generator().manual_seed(3).get_state())
     assert not learner.opt.state

@@ -30,11 +30,10 @@ import numpy as np
 
 from ..control.closed_loop import imitate, optimise_closed_loop, optimise_open_loop
 from ..data import generate, open_dataset
-from ..placement.placement import Placement
 from ..robots import make_robot
 from .config import RunConfig
-from .export import load_observer
 from .layout import is_done
+from .run_model import load_run_model
 from .train import train_run
 
 #: tau of ``softsense control`` (``--budget``) and of `run_control`.
@@ -84,8 +83,8 @@ def run_control(
     if not is_done(run_dir):
         # As in a grid: an unreadable checkpoint is set aside (with a warning) and retrained.
         train_run(cfg, run_dir, progress=progress, bad_checkpoint="retrain")
-    observer = load_observer(run_dir, ("latent",))
-    placement = Placement.load(run_dir / "placement.json")
+    run = load_run_model(run_dir)  # placement.json checked against the network's
+    observer, placement = run.observer(("latent",)), run.placement
     candidates = np.asarray(open_dataset(data).meta["candidates"], np.int64)
     particles = candidates[placement.indices]  # the sensors' particle indices
     model, state = robot.finalize()

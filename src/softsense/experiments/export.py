@@ -1,8 +1,10 @@
 """Deployment: the observer of a finished run as it runs on the robot, and its ONNX export.
 
 A trained proprioception model reads **only the tau placed sensors**. `DeployedObserver`
-(`softsense.models.observer`; `load_observer` builds it from a run folder) wraps the run's `ProprioceptionVAE` with everything that turns raw sensor readings into a body state
-in SI units, so nothing outside the exported graph has to know the training statistics:
+(`softsense.models.observer`; `load_observer` builds it from a run folder through the one
+loader, `softsense.experiments.run_model.load_run_model`) wraps the run's `ProprioceptionVAE`
+with everything that turns raw sensor readings into a body state in SI units, so nothing
+outside the exported graph has to know the training statistics:
 
     raw readings (B, tau, 2 d)                           strain (1), strain rate (1/s)
       -> (x - reading_mean) / reading_std                 per channel, training-split stats
@@ -21,7 +23,6 @@ of mass (m) and then its velocity relative to the centre of mass's velocity (m/s
 
 from __future__ import annotations
 
-import inspect
 import logging
 import shutil
 import warnings
@@ -30,20 +31,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..models import ProprioceptionVAE, drawing_from, seeded
 from ..models.observer import OUTPUTS, DeployedObserver
 from ..placement import Placement
-from ..text import one_line
-from .layout import is_done, load_problem, read_json, write_json
-from .tasks import DEFAULT_TASK, TASKS
+from .layout import read_json, write_json
+from .run_model import REQUIRED_FILES, RunFolderError, check_run, load_run_model
 from .validation import check_output_folder
 
 __all__ = [
     "EXPORTERS",
     "FORMATS",
     "OUTPUTS",
+    "REQUIRED_FILES",
     "DeployedObserver",
     "RunFolderError",
+    "check_run",
     "describe",
     "export",
     "export_onnx",
@@ -52,43 +53,10 @@ __all__ = [
 
 #: Export formats `export` understands.
 FORMATS = ("onnx",)
-#: Files of a finished run the observer is built from (see `layout`).
-REQUIRED_FILES = ("model.pt", "model.json", "placement.json", "normalization.npz")
 #: ONNX exporters `export_onnx` can use; ``auto`` tries ``dynamo`` and falls back to ``legacy``.
 EXPORTERS = ("auto", "dynamo", "legacy")
 
 _AXES = "xyz"
-
-
-class RunFolderError(ValueError):
-    """A run folder that cannot be deployed: missing, unfinished, lacking a file, or with a
-    file that cannot be read (truncated, not what it should be, a pickle asking for code)."""
-
-
-def _read(file: Path, read):
-    """``read(file)``, or `RunFolderError` naming ``file`` when it cannot be read."""
-    try:
-        return read(file)
-    except RunFolderError:
-        raise
-    except Exception as e:  # truncated zip, bad JSON, refused pickle, ...
-        why = load_problem(e)
-        raise RunFolderError(
-            f"{file} {why}; the run folder is damaged: train the run again (delete the folder "
-            "and rerun softsense experiment)"
-        ) from None
-
-
-def _json_object(file: Path) -> dict:
-    value = read_json(file)
-    if not isinstance(value, dict):
-        raise RunFolderError(f"{file} holds a {type(value).__name__}, not a JSON object")
-    return value
-
-
-def _npz_arrays(file: Path) -> dict[str, np.ndarray]:
-    with np.load(file) as norm:  # allow_pickle stays False
-        return {k: norm[k] for k in norm.files}
 
 
 def reading_channel_names(dim: int) -> list[str]:
@@ -104,89 +72,16 @@ def state_channel_names(dim: int) -> list[str]:
     return list(axes) + [f"v{a}" for a in axes]
 
 
-def check_run(run_dir: str | Path) -> Path:
-    """``run_dir`` as a Path, or `RunFolderError` saying why it cannot be deployed."""
-    run = Path(run_dir)
-    if not run.is_dir():
-        raise RunFolderError(f"run folder {run} does not exist")
-    if not is_done(run):
-        raise RunFolderError(
-            f"run not finished: {run} has no 'done' file (it is still training, was "
-            "interrupted -- rerun it to resume --, or is not a run folder)"
-        )
-    missing = [f for f in REQUIRED_FILES if not (run / f).exists()]
-    if missing:
-        raise RunFolderError(f"run folder {run} lacks {', '.join(missing)}")
-    return run
-
-
 def load_observer(run_dir: str | Path, outputs: tuple[str, ...] = ("state",)) -> DeployedObserver:
     """The `DeployedObserver` of a finished run folder (``model.pt``, ``model.json``,
-    ``placement.json``, ``normalization.npz``; see `layout`), in eval mode on the CPU.
+    ``placement.json``, ``normalization.npz``; see `layout`), in eval mode on the CPU: the
+    network of `softsense.experiments.run_model.load_run_model` (placement checked and
+    applied) with its normalisation.
 
     Raises `RunFolderError` (a ``ValueError``) naming the problem: the folder is missing, the
     run is not finished (no ``done`` file), a file is missing, or the files disagree.
     """
-    run = check_run(run_dir)
-    spec = _read(run / "model.json", _json_object)
-    task = spec.get("task", DEFAULT_TASK)  # runs written before tasks existed lack it
-    if not isinstance(task, str) or task not in TASKS or not TASKS[task].exportable:
-        exportable = ", ".join(name for name, t in TASKS.items() if t.exportable)
-        raise RunFolderError(
-            f"{run} is a {task!r} run; only {exportable} runs can be exported so far"
-        )
-    # model.json holds the constructor arguments plus metadata (``task``); an argument that
-    # shaped the network and is not a parameter here would fail `load_state_dict` below.
-    params = inspect.signature(ProprioceptionVAE).parameters
-    try:
-        # The initial weights are overwritten below; built from a private generator so that
-        # loading a run neither reads nor advances the caller's global random stream.
-        with drawing_from(seeded(0)):
-            model = ProprioceptionVAE(**{k: v for k, v in spec.items() if k in params})
-    except TypeError as e:
-        raise RunFolderError(f"{run / 'model.json'}: bad constructor arguments ({e})") from None
-    state = _read(run / "model.pt", lambda f: torch.load(f, map_location="cpu", weights_only=True))
-    if not isinstance(state, dict):
-        raise RunFolderError(f"{run / 'model.pt'} holds a {type(state).__name__}, not a state dict")
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as e:
-        raise RunFolderError(
-            f"{run / 'model.pt'} does not match model.json: {one_line(e)}"
-        ) from None
-    placement = _read(run / "placement.json", Placement.load)
-    n = model.select.logits.numel()
-    placement.validate(n)
-    fixed = model.select.fixed_mask
-    if fixed.sum() > 0:
-        chosen = torch.nonzero(fixed > 0.5).flatten().tolist()
-        if chosen != placement.indices:
-            raise RunFolderError(
-                f"{run / 'placement.json'} indices {placement.indices} disagree with the "
-                f"model's fixed selection {chosen}"
-            )
-        model.select.fix(fixed.clone())  # the masked model then uses exactly this placement
-    stats = _read(run / "normalization.npz", _npz_arrays)
-    need = ("reading_mean", "reading_std", "target_mean", "target_std", "rest_scaled")
-    lacking = [k for k in need if k not in stats]
-    if lacking:
-        raise RunFolderError(f"{run / 'normalization.npz'} lacks {', '.join(lacking)}")
-    if stats["rest_scaled"].shape[0] != n:
-        raise RunFolderError(
-            f"{run / 'normalization.npz'}: rest_scaled has {stats['rest_scaled'].shape[0]} "
-            f"rows for {n} candidates"
-        )
-    model.eval()
-    return DeployedObserver(
-        model,
-        placement.indices,
-        stats["reading_mean"],
-        stats["reading_std"],
-        stats["target_mean"],
-        stats["target_std"],
-        stats["rest_scaled"][placement.indices],
-        outputs,
-    )
+    return load_run_model(run_dir).observer(outputs)
 
 
 def _require(names: tuple[str, ...]) -> None:

@@ -48,6 +48,12 @@ class SparseSensorSelection(nn.Module):
     called (Algorithm 1's rounding), the mask is deterministic: ``round(theta)`` or the fixed
     selection.
 
+    The state dict holds the fixed selection whole: the ``fixed_mask`` buffer (N,) and, as the
+    module's extra state (key ``<prefix>_extra_state``), the flag that the model uses it -- a
+    0-d bool tensor, so ``torch.load(..., weights_only=True)`` reads it. Loading a fixed
+    model's state into a fresh layer therefore gives a fixed layer with the same mask (W not
+    trainable), not ``round(theta)``.
+
     Randomness: a sample's U ~ Unif(0, 1) is drawn from the ``generator`` given to `forward`,
     else from the attribute ``generator`` (a `torch.Generator` on the logits' device; None,
     the default: torch's global generator). `softsense.placement.CoLearner` sets the
@@ -85,6 +91,27 @@ class SparseSensorSelection(nn.Module):
         self.fixed_mask.copy_(mask.detach().to(self.fixed_mask.dtype))
         self.fixed = True
         self.logits.requires_grad_(False)
+
+    def get_extra_state(self) -> torch.Tensor:
+        """The ``fixed`` flag, a 0-d bool tensor (what the state dict stores beside
+        ``fixed_mask``)."""
+        return torch.tensor(self.fixed)
+
+    def set_extra_state(self, state: torch.Tensor) -> None:
+        """Restore the ``fixed`` flag (``fixed_mask`` is a buffer, loaded before this):
+        fixed, W stops training as after `fix`; not fixed, W trains again."""
+        self.fixed = bool(state)
+        self.logits.requires_grad_(not self.fixed)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        flag, mask = prefix + "_extra_state", state_dict.get(prefix + "fixed_mask")
+        if flag not in state_dict and isinstance(mask, torch.Tensor):
+            # A state dict written before the flag was stored (old model.pt and
+            # checkpoint.pt files): only `fix` writes a non-zero fixed_mask (nothing else
+            # fills the buffer, and an unfixed layer keeps it zero), so a non-zero one means
+            # the layer was fixed. ``state_dict`` is `load_state_dict`'s own copy.
+            state_dict[flag] = torch.tensor(bool((mask != 0).any()))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def selected(self) -> torch.Tensor:
         """Indices of the sensors of the deterministic mask."""

@@ -25,8 +25,8 @@ LAYERS = {
     "viz": 7,
     "data": 6,
     "control": 5,
+    "placement": 5,  # above models: the learned strategy builds a ProprioceptionVAE
     "models": 4,
-    "placement": 4,
     "sensing": 3,
     "robots": 2,
     "sim": 1,

@@ -7,8 +7,9 @@ sensors and beat random). The baselines of issue 5 (`baselines`: random, full, Q
 PySensors, variance, farthest point, manual JSON) and the supervised ``ridge_greedy``
 (`supervised`: greedy forward selection scored by a ridge reader of the training targets)
 share one interface: ``make_strategy(name).fit(PlacementData(...), budget, seed) ->
-Placement``. `methods` is the registry of method names
-(`METHODS`, `method_sort_key`) and wraps Algorithm 1 and the fixed strategies behind one
+Placement``, and so does Algorithm 1 on in-memory arrays (``make_strategy("learned")``,
+`learned_strategy.LearnedStrategy`: the proprioception network, no store, no run folder).
+`methods` is the registry of method names (`METHODS`, `method_sort_key`) and wraps Algorithm 1 and the fixed strategies behind one
 interface for training runs (`make_method`).
 
 Names are loaded on first use (PEP 562), so the registry and the baselines can be imported
@@ -21,6 +22,8 @@ from ..lazy import lazy_exports
 
 #: Public name -> the submodule that defines it.
 _EXPORTS = {
+    "LAZY_STRATEGIES": "baselines",
+    "LearnedStrategy": "learned_strategy",
     "STRATEGIES": "baselines",
     "FarthestPointPlacement": "baselines",
     "FullPlacement": "baselines",

@@ -385,14 +385,30 @@ STRATEGIES: dict[str, type] = {
 }
 
 
+def _learned() -> type:
+    # Imported when asked for: it imports torch, and `STRATEGIES` (the fixed strategies) and
+    # this module stay torch-free.
+    from .learned_strategy import LearnedStrategy
+
+    return LearnedStrategy
+
+
+#: Strategies whose module imports torch, loaded when asked for: name -> a function returning
+#: the class. ``learned`` is Algorithm 1 on in-memory arrays (`learned_strategy`).
+LAZY_STRATEGIES = {"learned": _learned}
+
+
 def make_strategy(name: str, **kwargs) -> PlacementStrategy:
-    """A strategy by name (a key of `STRATEGIES`), with ``kwargs`` for its constructor
-    (e.g. ``make_strategy("manual", path="mine.json")``, ``make_strategy("qr", channels="all")``).
+    """A strategy by name (a key of `STRATEGIES` or `LAZY_STRATEGIES`), with ``kwargs`` for its
+    constructor (e.g. ``make_strategy("manual", path="mine.json")``,
+    ``make_strategy("qr", channels="all")``, ``make_strategy("learned", epochs=50)``).
     """
-    try:
-        cls = STRATEGIES[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown placement strategy {name!r}; valid names: {', '.join(sorted(STRATEGIES))}"
-        ) from None
+    if name in LAZY_STRATEGIES:
+        cls = LAZY_STRATEGIES[name]()
+    else:
+        try:
+            cls = STRATEGIES[name]
+        except KeyError:
+            valid = ", ".join(sorted({*STRATEGIES, *LAZY_STRATEGIES}))
+            raise ValueError(f"unknown placement strategy {name!r}; valid names: {valid}") from None
     return cls(**kwargs)

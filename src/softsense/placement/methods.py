@@ -103,16 +103,7 @@ METHODS = (
     FULL,
 )
 #: Preferred column order of the tables; unknown methods follow alphabetically, then ``full``.
-METHOD_ORDER = (
-    LEARNED,
-    *ABLATIONS,
-    RANDOM,
-    "qr",
-    "variance",
-    "farthest_point",
-    "ridge_greedy",
-    MANUAL,
-)
+METHOD_ORDER = tuple(m for m in METHODS if m != FULL)
 
 
 def method_sort_key(method: str) -> tuple[int, str]:

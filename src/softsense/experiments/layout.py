@@ -16,8 +16,9 @@ folders alone (no model needs to be reloaded) and a finished run is never redone
                            latents scaled by ``values`` (steps,); ``velocities`` likewise
                            (m/s, relative to the centre of mass); ``rest`` (N_t, d)
 ``metrics.json``           see `METRIC_KEYS`
-``model.pt``, ``model.json``  the network of the best-validation epoch (state dict) and its
-                           constructor arguments
+``model.pt``, ``model.json``  the network of the best-validation epoch (state dict, its
+                           fixed placement included: the selection layer's mask and flag)
+                           and its constructor arguments; `load_run_model` rebuilds it
 ``normalization.npz``      ``reading_mean``/``reading_std`` (2 d,), ``target_mean``/
                            ``target_std`` (2 d,), ``rest_scaled`` (N, d): what turns raw
                            readings into the network's input and its output into m and m/s

@@ -17,7 +17,8 @@ import pytest
 import torch
 
 from softsense.placement import LearnedStrategy, Placement, PlacementData, make_strategy
-from softsense.placement.learned_strategy import normaliser, points
+from softsense.placement.learned_strategy import points
+from softsense.sensing import Normalizer
 
 PLANTED = (2, 7, 11)
 #: Small network and few epochs: each fit takes a few seconds on one core.
@@ -99,7 +100,7 @@ def test_the_fitted_model_reads_only_its_sensors(fits):
     assert not model.training and model.select.fixed
     assert model.select.selected().tolist() == list(PLANTED)
     data = planted(frames=50, seed=1)
-    x = points(data.readings, data.rest_positions, normaliser(data.readings))
+    x = points(data.readings, data.rest_positions, Normalizer.fit(data.readings))
     with torch.no_grad():
         masked = model(x)[0]
         deployed = model.deploy(x[:, list(PLANTED)])
@@ -134,20 +135,29 @@ def test_targets_are_required_and_must_be_n_t_times_2d():
 
 
 def test_inputs_are_those_of_a_training_run():
-    """The in-placement equivalents of the run's normaliser and points give its numbers
-    (`placement` may not import `data` or `experiments`, so they are not shared code)."""
-    from softsense.data.torch_datasets import Normalizer
-    from softsense.experiments.tasks.tensors import scaled_rest, with_rest
+    """One normaliser and one points helper behind every import path: the strategy uses the
+    objects the training runs' datasets and tasks use (no copy to drift apart)."""
+    from softsense import sensing
+    from softsense.data import torch_datasets
+    from softsense.experiments.tasks import tensors
+    from softsense.placement import learned_strategy
+    from softsense.sensing import normalize
 
+    assert torch_datasets.Normalizer is learned_strategy.Normalizer is sensing.Normalizer
+    assert sensing.Normalizer is normalize.Normalizer
+    for name in ("scaled_rest", "with_rest"):
+        shared = getattr(normalize, name)
+        assert getattr(tensors, name) is shared and getattr(learned_strategy, name) is shared
+        assert getattr(sensing, name) is shared
     rng = np.random.default_rng(3)
     readings = rng.normal(2.0, 3.0, (30, 6, 4)).astype(np.float32)
     rest = rng.uniform(0.0, 0.2, (6, 2)).astype(np.float32)
     norm = Normalizer.fit(readings)
-    mean, std = normaliser(readings)
-    np.testing.assert_array_equal(mean, norm.mean)
-    np.testing.assert_array_equal(std, norm.std)
-    expected = with_rest(torch.from_numpy(norm(readings)), scaled_rest(rest))
-    torch.testing.assert_close(points(readings, rest, (mean, std)), expected, rtol=0, atol=0)
+    x = points(readings, rest, norm)
+    assert x.shape == (30, 6, 6) and x.dtype == torch.float32
+    np.testing.assert_allclose(x[..., :4].numpy().reshape(-1, 4).mean(axis=0), 0, atol=1e-5)
+    np.testing.assert_allclose(x[..., :4].numpy().reshape(-1, 4).std(axis=0), 1, rtol=1e-5)
+    torch.testing.assert_close(x[0, :, 4:], torch.from_numpy(tensors.scaled_rest(rest)))
 
 
 def test_importing_the_registry_does_not_import_torch():

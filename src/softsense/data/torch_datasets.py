@@ -10,7 +10,8 @@ normalisation.
   to a training rollout of its own restart. A grasp store is split by item (every grasp is its
   own simulation). ``train_restarts`` keeps the first k training restarts in drawn order (a
   learning curve's nested training sets).
-- `Normalizer`: per-channel mean/std computed from the training split only.
+- `Normalizer` (`softsense.sensing.normalize`, imported here for the old path): per-channel
+  mean/std computed from the training split only.
 - `FrameDataset` (motion): one sample per frame -- sensor readings (N, 2d) and the targets
   (N, 2d): positions relative to the centre of mass and velocities relative to its velocity.
 - `SequenceDataset` (grasp): one sample per simulation -- readings (T, N, 2d) and the label.
@@ -24,6 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..sensing.normalize import Normalizer
 from .store import DatasetError, open_dataset
 
 SPLITS = ("train", "val", "test")
@@ -169,25 +171,6 @@ def split_store(
             )
         units["train"] = units["train"][:train_restarts]
     return StoreSplit(name, units, {k: items_of(keys, v) for k, v in units.items()}, available)
-
-
-@dataclass
-class Normalizer:
-    """``(x - mean) / std`` per channel (last axis); std floors at 1e-12 for dead channels."""
-
-    mean: np.ndarray
-    std: np.ndarray
-
-    @classmethod
-    def fit(cls, values: np.ndarray) -> Normalizer:
-        flat = values.reshape(-1, values.shape[-1]).astype(np.float64)
-        return cls(flat.mean(axis=0), np.maximum(flat.std(axis=0), 1e-12))
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        return ((x - self.mean) / self.std).astype(np.float32)
-
-    def inverse(self, x: np.ndarray) -> np.ndarray:
-        return x * self.std + self.mean
 
 
 def _check_done(store) -> None:

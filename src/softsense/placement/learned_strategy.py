@@ -21,11 +21,11 @@ stacked trajectory by trajectory, so one block shares a boundary, not every othe
 the training frames). It is the same block for every seed. The normalisers are fitted on the
 remaining (training) frames only.
 
-Why the input preparation and the greedy-rounding score are written here and not imported:
-`placement` sits below `data` and `experiments` (tests/test_architecture.py), so it can reach
-neither `data.torch_datasets.Normalizer` nor `experiments.tasks.tensors.scaled_rest` /
-`with_rest` nor `experiments.train._training_score`. The few lines below compute the same
-numbers (tests/test_learned_strategy.py checks them against those functions).
+The inputs are prepared by the training runs' own code (`softsense.sensing.normalize`:
+`Normalizer`, `scaled_rest`, `with_rest`; it lives in ``sensing`` so that ``placement``, below
+``data`` and ``experiments`` in tests/test_architecture.py, may import it). The greedy-rounding
+score follows `softsense.experiments.train._training_score`'s rule, which ``placement`` cannot
+import.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from ..models import ProprioceptionVAE, drawing_from, proprioception_loss, seeded
+from ..sensing.normalize import Normalizer, scaled_rest, with_rest
 from .learned import CoLearner, CoLearningConfig
 from .placement import Placement
 
@@ -45,22 +46,11 @@ __all__ = ["LearnedStrategy"]
 SCORE_FRAMES = 512
 
 
-def normaliser(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(mean, std), each (c,) float64, over every axis but the last of ``values`` (..., c);
-    std floors at 1e-12 (`softsense.data.torch_datasets.Normalizer.fit`)."""
-    flat = values.reshape(-1, values.shape[-1]).astype(np.float64)
-    return flat.mean(axis=0), np.maximum(flat.std(axis=0), 1e-12)
-
-
-def points(readings: np.ndarray, rest: np.ndarray, norm) -> torch.Tensor:
+def points(readings: np.ndarray, rest: np.ndarray, norm: Normalizer) -> torch.Tensor:
     """(F, N, 2 d) raw readings -> (F, N, 3 d) float32 network points: readings normalised by
-    ``norm`` (mean, std), then each candidate's rest position (N, d) centred and scaled to unit
-    RMS radius (`softsense.experiments.tasks.tensors.scaled_rest` and ``with_rest``)."""
-    x = ((readings - norm[0]) / norm[1]).astype(np.float32)
-    centred = rest - rest.mean(axis=0)
-    scaled = (centred / np.sqrt((centred**2).sum(axis=1).mean())).astype(np.float32)
-    r = np.broadcast_to(scaled, (*x.shape[:-1], scaled.shape[-1]))
-    return torch.from_numpy(np.concatenate([x, r], axis=-1))
+    ``norm``, then each candidate's rest position (N, d) centred and scaled to unit RMS radius
+    (what a training run's tasks feed the network)."""
+    return with_rest(torch.from_numpy(norm(readings)), scaled_rest(rest))
 
 
 class LearnedStrategy:
@@ -170,10 +160,10 @@ class LearnedStrategy:
             raise ValueError(f"{frames} frames are too few for a validation split")
         cut = frames - n_val  # training frames [0, cut), validation [cut, frames)
         targets = data.targets.reshape(frames, m // (2 * d), 2 * d)
-        reading_norm = normaliser(data.readings[:cut])
-        target_norm = normaliser(targets[:cut])
+        reading_norm = Normalizer.fit(data.readings[:cut])
+        target_norm = Normalizer.fit(targets[:cut])
         x = points(data.readings, data.rest_positions, reading_norm)
-        y = torch.from_numpy(((targets - target_norm[0]) / target_norm[1]).astype(np.float32))
+        y = torch.from_numpy(target_norm(targets))
         x_train, y_train, x_val, y_val = x[:cut], y[:cut], x[cut:], y[cut:]
 
         init_logit = math.log(self.init_theta / (1.0 - self.init_theta))
@@ -241,10 +231,10 @@ class LearnedStrategy:
         self.model_ = model.eval()
         self.result_ = learner.result(data.robot)
         self.normalisation_ = {
-            "reading_mean": reading_norm[0],
-            "reading_std": reading_norm[1],
-            "target_mean": target_norm[0],
-            "target_std": target_norm[1],
+            "reading_mean": reading_norm.mean,
+            "reading_std": reading_norm.std,
+            "target_mean": target_norm.mean,
+            "target_std": target_norm.std,
         }
         settings = {
             **self.settings(),

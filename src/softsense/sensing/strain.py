@@ -228,7 +228,8 @@ def sensor_readings(
     state: State,
     indices: np.ndarray | wp.array | None = None,
     out: wp.array | None = None,
-) -> wp.array:
+    numpy: bool = False,
+) -> wp.array | np.ndarray:
     """Strain-sensor readings of the particles ``indices`` of a simulator state.
 
     Args:
@@ -239,15 +240,22 @@ def sensor_readings(
         out: optional 2-D Warp array (N, 2 d) of the state's precision to write into; when
             omitted one is allocated on the state's device, with ``requires_grad`` if ``F`` or
             ``C`` has it (so the call can sit inside a ``wp.Tape``).
+        numpy: return a NumPy copy (on the host, the state's precision) instead of the Warp
+            array; ``out``, when given, is still written.
 
     Returns:
-        Warp array of shape (N, 2 d), channels ``[S_00 .. S_dd, dS_00 .. dS_dd]`` (strain
-        dimensionless, rate in 1/s; see `channel_names`). ``out`` when given.
+        Array of shape (N, 2 d), channels ``[S_00 .. S_dd, dS_00 .. dS_dd]`` (strain
+        dimensionless, rate in 1/s; see `channel_names`); with batched scenes the rows follow
+        ``indices`` (the particles ``s * P + k``). A Warp array (``out`` when given), or a
+        NumPy float32/float64 array with ``numpy=True``.
     """
     F, C = state.F, state.C
     dim, scalar = _dim_and_scalar(F)
     idx = None if indices is None else as_index_array(indices, F.shape[0], F.device)
     n = F.shape[0] if idx is None else idx.shape[0]
+    # On the CPU ``.numpy()`` is a view: a caller's ``out`` is copied so that its next write
+    # does not change the returned readings; a fresh one is nobody else's.
+    copy = out is not None
     if out is None:
         out = wp.zeros(
             (n, 2 * dim),
@@ -256,7 +264,9 @@ def sensor_readings(
             requires_grad=bool(F.requires_grad or C.requires_grad),
         )
     launch_sensor_readings(F, C, out, idx)
-    return out
+    if not numpy:
+        return out
+    return np.array(out.numpy()) if copy else out.numpy()
 
 
 # --------------------------------------------------------------------------------------------

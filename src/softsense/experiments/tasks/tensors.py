@@ -2,25 +2,18 @@
 
 Every candidate is a point ``[strain (d), strain rate (d), rest position (d)]``: readings
 normalised per channel with training-split statistics, rest positions centred and scaled to
-unit RMS radius.
+unit RMS radius (`scaled_rest`, `with_rest`: `softsense.sensing.normalize`, imported here for
+the tasks' old import path).
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-
-def scaled_rest(rest: np.ndarray) -> np.ndarray:
-    """(N, d) rest positions centred and scaled to unit RMS radius (the network's input)."""
-    centred = rest - rest.mean(axis=0)
-    return (centred / np.sqrt((centred**2).sum(axis=1).mean())).astype(np.float32)
-
-
-def with_rest(readings: torch.Tensor, rest_scaled: np.ndarray) -> torch.Tensor:
-    """(..., N, 2 d) readings -> (..., N, 3 d) points with each candidate's scaled rest position."""
-    r = torch.from_numpy(rest_scaled)
-    return torch.cat([readings, r.expand(*readings.shape[:-1], r.shape[-1])], dim=-1)
+# The one copy lives in sensing (the learned strategy, a layer below, uses it too); the
+# ``as`` names re-export them.
+from ...sensing.normalize import scaled_rest as scaled_rest
+from ...sensing.normalize import with_rest as with_rest
 
 
 def split_seed(cfg) -> int:

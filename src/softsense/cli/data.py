@@ -38,6 +38,14 @@ def add_parsers(sub) -> None:
         default="quick",
         help="smoke, quick or paper; motion also heldout (18 restarts, varied controllers, for splits by restart) (default: %(default)s)",
     )
+    g.add_argument(
+        "--objective",
+        default=None,
+        metavar="NAME",
+        help="motion: what the controllers are optimised for: free robots walk +x "
+        "(locomotion), walk -x, raise, stay; clamped robots reach, reach low; every robot "
+        "explore (default: the robot's first; with heldout every restart has it)",
+    )
     g.add_argument("--out", required=True, help="store path (a folder)")
     g.add_argument("--seed", type=SEED, default=0, help="base seed; item i uses (seed, i)")
     g.add_argument("--workers", type=WORKERS, default=None, help="processes (default: CPU cores)")
@@ -81,6 +89,7 @@ def cmd_data_generate(args) -> int:
         workers=args.workers,
         robot=args.robot,
         ray=args.ray,
+        objective=args.objective,
     )
     done = int(store.done_mask().sum())
     print(f"{store.path}: {args.kind}, {done}/{store.items} items")

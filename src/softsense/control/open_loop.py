@@ -3,10 +3,13 @@
 DiffTaichi-style controller: per actuator group g,
 ``a_g(t) = tanh(sum_k W[g, k] sin(2 pi f t + 2 pi k / K) + b[g])`` with K = `BASIS` sinusoid
 phases of the robot's frequency f; ``weights`` are (G, K + 1) (the last column is b). A `Task`
-is the loss on the final positions -- one of `LEGGED_OBJECTIVES` (walk towards +x by default)
-or `ARM_OBJECTIVES` (reach a target point) -- and
-`loss_and_gradient` differentiates it through the simulator (`CheckpointedRollout`) to the
-weights. `BacktrackingAdam` (with `adam_moments` / `adam_step`) is the search; its state is
+is the loss on the final positions, chosen by the robot's kind (`is_clamped`: clamped
+particles and a free tip), never its name: `LEGGED_OBJECTIVES` for a free robot (walk towards
++x by default, ``locomotion``), `ARM_OBJECTIVES` for a clamped one (reach a target point with
+the tip), and for every robot `EXTRA_OBJECTIVES` (``explore``: spread the deformation) by name
+(`objective_by_name`). `loss_and_gradient` differentiates the task through the simulator
+(`CheckpointedRollout`) to the weights; it only calls ``task(x) -> (loss, dloss/dx)`` on the
+final positions x (P, d), m, so any such callable is a custom objective. `BacktrackingAdam` (with `adam_moments` / `adam_step`) is the search; its state is
 exactly what the motion datasets store per item, so an interrupted optimisation is replayed to
 the same decisions.
 
@@ -18,21 +21,28 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robots import ARMS
 from ..sim import as_actuation
 from ..sim.adjoint import CheckpointedRollout
 
 __all__ = [
+    "ALIASES",
     "ARM_OBJECTIVES",
     "BASIS",
+    "EXTRA_OBJECTIVES",
     "LEGGED_OBJECTIVES",
     "BacktrackingAdam",
     "Task",
     "actuation_from",
     "adam_moments",
     "adam_step",
+    "default_tip",
+    "explore_loss",
+    "is_clamped",
     "loss_and_gradient",
+    "objective_by_name",
+    "objective_names",
     "objectives",
+    "tip_mask",
 ]
 
 #: K, the number of sinusoid phases of the open-loop controller.
@@ -47,65 +57,185 @@ def actuation_from(weights: np.ndarray, steps: int, dt: float, frequency: float)
     return np.tanh(basis @ weights.T), basis
 
 
-#: What a legged robot's controller can be optimised for (`Task` ``objective`` indexes this);
-#: every loss is a function of the centre of mass c (d,) at the end of the rollout, m:
-#: ``walk +x``: -c_x; ``walk -x``: +c_x; ``raise``: -c_y (height at the end: a hop or a
-#: stretch); ``stay``: squared horizontal distance of c from where it started (move in place).
+#: What a free (unclamped) robot's controller is optimised for in turn: the objectives a
+#: ``vary`` profile cycles through (`Task` ``objective`` indexes this); every loss is a function
+#: of the centre of mass c (d,) at the end of the rollout, m: ``walk +x``: -c_x; ``walk -x``:
+#: +c_x; ``raise``: -c_y (height at the end: a hop or a stretch); ``stay``: squared horizontal
+#: distance of c from where it started (move in place).
 LEGGED_OBJECTIVES = ("walk +x", "walk -x", "raise", "stay")
-#: What an arm's controller can be optimised for: squared distance of the tip (top 5 % of
-#: particles) to a target drawn per restart. ``reach``: at 60 % of the arm's height, up to
-#: ~50 degrees to either side; ``reach low``: at 30-50 % of the height, 45-90 degrees to one
-#: side (a deep bend).
+#: What a clamped robot's controller is optimised for in turn: squared distance of the tip (the
+#: top 5 % of particles, or a given set) to a target drawn per restart. ``reach``: at 60 % of
+#: the robot's height from its clamp, up to ~50 degrees to either side; ``reach low``: at 30-50
+#: % of the height, 45-90 degrees to one side (a deep bend).
 ARM_OBJECTIVES = ("reach", "reach low")
+#: Objectives of every robot that no profile cycles through: chosen by name only
+#: (`objective_by_name`, ``softsense data generate motion --objective``). ``explore``: minus the
+#: spread of the deformation at the end (`explore_loss`), for a robot with no task yet.
+EXTRA_OBJECTIVES = ("explore",)
+#: Other names of objectives (the issue's vocabulary): ``locomotion`` is ``walk +x``.
+ALIASES = {"locomotion": "walk +x"}
+#: The default tip of a clamped robot: the particles above this quantile of the height.
+TIP_QUANTILE = 0.95
 
 
-def objectives(robot) -> tuple[str, ...]:
-    """The objective names of ``robot``'s kind (arm or legged), in `Task` index order."""
-    return ARM_OBJECTIVES if robot.name in ARMS else LEGGED_OBJECTIVES
+def default_tip(x: np.ndarray) -> np.ndarray:
+    """(P,) bool: the top 5 % of the particles at positions ``x`` (P, d), m (axis 1 is up)."""
+    return x[:, 1] > np.quantile(x[:, 1], TIP_QUANTILE)
+
+
+def tip_mask(robot, tip=None) -> np.ndarray:
+    """(P,) bool: ``tip`` (a (P,) bool mask or particle indices) or the robot's `default_tip`."""
+    if tip is None:
+        return default_tip(np.asarray(robot.x, np.float64))
+    tip = np.asarray(tip)
+    P = robot.num_particles
+    if tip.dtype == bool:
+        if tip.shape != (P,):
+            raise ValueError(f"tip mask has shape {tip.shape}; {robot.name} has {P} particles")
+        return tip.copy()
+    idx = tip.astype(np.int64).ravel()
+    if idx.size and (idx.min() < 0 or idx.max() >= P):
+        raise ValueError(f"tip indices must lie in 0..{P - 1} ({robot.name} has {P} particles)")
+    mask = np.zeros(P, bool)
+    mask[idx] = True
+    return mask
+
+
+def is_clamped(robot, tip=None) -> bool:
+    """Whether ``robot`` is of the clamped kind (reach objectives) rather than free (legged
+    objectives): it has clamped particles (``robot.clamped``, a (P,) bool mask) and its tip
+    (`tip_mask`: ``tip`` or the top 5 %) holds none of them -- a tip that cannot move has
+    nothing to reach with. So arm2d / arm3d (clamped at the base) are clamped, the legged robots
+    free, and gripper2d, clamped over its top (the palm is its top 5 %), keeps the free
+    objectives unless a tip (e.g. its fingertips) is given. Decided by the particles, never
+    the name, so a spec or `RobotBuilder` robot gets the objectives of its kind."""
+    clamped = np.asarray(robot.clamped, bool)
+    return bool(clamped.any()) and not bool((clamped & tip_mask(robot, tip)).any())
+
+
+def objectives(robot, tip=None) -> tuple[str, ...]:
+    """The objectives of ``robot``'s kind (`is_clamped`: ``ARM_OBJECTIVES``, else
+    ``LEGGED_OBJECTIVES``) in `Task` index order: what a ``vary`` profile cycles through
+    (``restart % len(objectives)``). The first is the robot's default objective."""
+    return ARM_OBJECTIVES if is_clamped(robot, tip) else LEGGED_OBJECTIVES
+
+
+def objective_names(robot, tip=None) -> tuple[str, ...]:
+    """Every objective ``robot`` can be given: `objectives` (robot) then `EXTRA_OBJECTIVES`."""
+    return objectives(robot, tip) + EXTRA_OBJECTIVES
+
+
+def objective_by_name(robot, name: str, tip=None) -> int:
+    """The index of objective ``name`` (or an `ALIASES` name) in `objective_names` (robot)."""
+    names = objective_names(robot, tip)
+    canonical = ALIASES.get(name, name)
+    if canonical not in names:
+        extra = [a for a, n in ALIASES.items() if n in names]
+        also = f" (or {', '.join(extra)})" if extra else ""
+        kind = "clamped" if is_clamped(robot, tip) else "free"
+        raise ValueError(
+            f"unknown objective {name!r} for {robot.name} ({kind} robot); "
+            f"choose one of {', '.join(names)}{also}"
+        )
+    return names.index(canonical)
+
+
+def explore_loss(x: np.ndarray, x0: np.ndarray, clamped: bool) -> tuple[float, np.ndarray]:
+    """The ``explore`` loss of final positions ``x`` (P, d) from rest positions ``x0`` (P, d),
+    m, and its gradient dL/dx (P, d), m: minus the spread of the deformation, in m^2.
+
+    The deformation is the displacement left after the best rigid motion:
+    ``r_p = (x_p - c) - R (x0_p - c0)`` with c, c0 the particle means and R the Kabsch rotation
+    (least squares, det R = +1), and ``L = -mean_p ||r_p||^2`` -- minus the variance over
+    particles of the non-rigid displacement (walking, turning and falling over score 0). For a
+    ``clamped`` robot the clamp already pins the rigid motion, so the whole displacement is
+    deformation: ``r_p = x_p - x0_p``. The gradient is ``dL/dx = -2 r / P`` for both: R and t =
+    c - R c0 minimise sum_p ||x_p - R x0_p - t||^2, so (envelope theorem) their own
+    dependence on x drops out of the derivative and treating them as constant is exact.
+    """
+    x = np.asarray(x, np.float64)
+    x0 = np.asarray(x0, np.float64)
+    if clamped:
+        r = x - x0
+    else:
+        xc, x0c = x - x.mean(axis=0), x0 - x0.mean(axis=0)
+        u, _, vt = np.linalg.svd(x0c.T @ xc)  # H = sum_p x0c_p xc_p^T = U S V^T
+        flip = np.ones(x.shape[1])
+        flip[-1] = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0  # a rotation, not a reflection
+        rot = vt.T @ np.diag(flip) @ u.T  # R = V D U^T maps x0c onto xc
+        r = xc - x0c @ rot.T
+    P = len(x)
+    return float(-np.sum(r * r) / P), -2.0 * r / P
 
 
 class Task:
     """The optimisation objective on the final positions x (P, d), m: ``task(x)`` returns
-    (loss, dloss/dx).
+    (loss, dloss/dx) (float, (P, d) float64).
 
-    ``objective`` indexes `objectives(robot)`; the default 0 is walking towards +x (legged:
-    -(x of the centre of mass)) or reaching a target (arms: squared distance of the tip, top
-    5% of particles, to a target drawn from ``restart_rng`` at 60% of the arm's height, up to
-    ~50 degrees to either side). Objective 0 draws from ``restart_rng`` exactly what it always
-    did, so the stores of the fixed-controller profiles are unchanged.
+    ``objective`` is an index into `objectives` (robot), the tuple a ``vary`` profile cycles
+    through, or any name of `objective_names` (robot) or `ALIASES`; ``self.objective`` is
+    then its index in `objective_names`. The default 0 is walking towards +x (free robots: -(x of the centre of
+    mass), m) or reaching a target (clamped robots, `is_clamped`: squared distance of the tip
+    to a target drawn from ``restart_rng`` at 60% of the robot's height from its clamp, up to
+    ~50 degrees to either side, m^2); ``explore`` is `explore_loss` (m^2). ``tip``: the
+    particles a clamped robot reaches with, a (P,) bool mask or indices (default: the top 5 %;
+    they must not be clamped); the target is drawn on the tip's side of the clamp (above it
+    for an arm). Objective 0 draws from ``restart_rng`` exactly what it always did (explore
+    and the legged objectives draw nothing), so the stores of the fixed-controller profiles
+    are unchanged.
     """
 
-    def __init__(self, robot, model, state, restart_rng, objective: int = 0):
-        names = objectives(robot)
-        if not 0 <= objective < len(names):
+    def __init__(self, robot, model, state, restart_rng, objective: int | str = 0, tip=None):
+        names = objective_names(robot, tip)
+        if isinstance(objective, str):
+            objective = objective_by_name(robot, objective, tip)
+        elif not 0 <= objective < len(objectives(robot, tip)):
+            cycled = objectives(robot, tip)
             raise ValueError(
                 f"objective {objective} out of range for {robot.name}; "
-                f"choose 0..{len(names) - 1} ({', '.join(names)})"
+                f"choose 0..{len(cycled) - 1} ({', '.join(cycled)}) or a name "
+                f"({', '.join(names[len(cycled) :])})"
             )
         self.objective = int(objective)
-        self.name = names[objective]
+        self.name = names[self.objective]
         self.mass = model.mass.numpy().astype(np.float64)
         x0 = state.x.numpy().astype(np.float64)
-        self.arm = robot.name in ARMS
+        self.rest = x0
+        self.arm = is_clamped(robot, tip)
+        if tip is not None and not self.arm:
+            raise ValueError(
+                f"the tip of {robot.name} holds clamped particles"
+                if np.asarray(robot.clamped, bool).any()
+                else f"{robot.name} has no clamped particles: a tip needs a clamped robot"
+            )
         self.start = (self.mass / self.mass.sum()) @ x0  # centre of mass at rest (d,)
         if self.arm:
-            self.tip = x0[:, 1] > np.quantile(x0[:, 1], 0.95)
+            # The default tip from the simulated rest positions, as always (the same set as
+            # robot.x's: a quantile does not move with the robot's placement in the domain).
+            self.tip = default_tip(x0) if tip is None else tip_mask(robot, tip)
+            if not self.tip.any():
+                raise ValueError(f"the tip of {robot.name} is empty")
+        if self.arm and self.name in ARM_OBJECTIVES:
             base = x0[robot.clamped].mean(axis=0)
-            if self.objective == 0:
+            if self.name == "reach":
                 reach = robot.extent[1] * 0.6
                 angle = restart_rng.uniform(-0.9, 0.9)  # a target to the side and below the top
             else:  # reach low: lower down and further to one side
                 reach = robot.extent[1] * restart_rng.uniform(0.3, 0.5)
                 angle = restart_rng.choice([-1.0, 1.0]) * restart_rng.uniform(0.8, 1.6)
+            # +1 when the tip is above the clamp (every arm), -1 for a hanging robot's tip.
+            up = 1.0 if x0[self.tip, 1].mean() >= base[1] else -1.0
             target = base.copy()
             target[0] += reach * np.sin(angle)
-            target[1] += reach * np.cos(angle)
+            target[1] += up * reach * np.cos(angle)
             if robot.dim == 3:
                 target[2] += reach * 0.3 * restart_rng.uniform(-1, 1)
             self.target = target
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         x = x.astype(np.float64)
+        if self.name == "explore":
+            return explore_loss(x, self.rest, self.arm)
         grad = np.zeros_like(x)
         if self.arm:
             tip = x[self.tip].mean(axis=0)

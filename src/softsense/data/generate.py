@@ -46,6 +46,7 @@ def generate(
     max_items: int | None = None,
     robot: str | None = None,
     ray: str | None = None,
+    objective: str | None = None,
 ) -> DatasetStore:
     """Generate (or finish generating) dataset ``kind`` with ``profile`` into ``out``.
 
@@ -61,6 +62,9 @@ def generate(
         ray: run the items as Ray tasks: a cluster address, ``auto`` (the running cluster, or
             the Ray instance this process already started), or ``local`` (start one here).
             The store path must then be visible to every node (shared or object storage).
+        objective: (motion) the robot's objective by name
+            (`softsense.control.open_loop.objective_names`, e.g. ``explore``; None: the
+            default); with a ``vary`` profile every restart has it (nothing else cycles).
 
     Returns:
         The open store.
@@ -68,7 +72,9 @@ def generate(
     if kind not in KINDS:
         raise ValueError(f"unknown dataset kind {kind!r}; choose one of {', '.join(KINDS)}")
     if kind == "motion":
-        return _generate_motion(out, robot, profile, seed, workers, progress, ray)
+        return _generate_motion(out, robot, profile, seed, workers, progress, ray, objective)
+    if objective is not None:
+        raise ValueError(f"--objective is for motion datasets; {kind} has none")
     if profile not in grasp.PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(grasp.PROFILES)}")
     prof = grasp.PROFILES[profile]
@@ -133,6 +139,7 @@ def _generate_motion(
     workers: int | None,
     progress: bool | None,
     ray: str | None = None,
+    objective: str | None = None,
 ) -> DatasetStore:
     if robot_name not in ROBOTS or robot_name == "gripper2d":
         choices = ", ".join(r for r in ROBOTS if r != "gripper2d")
@@ -144,6 +151,7 @@ def _generate_motion(
     else:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(motion.PROFILES)}")
     robot = make_robot(robot_name)
+    objective = motion.chosen_objective(robot, prof, objective)  # None: the default
     settings = {
         "kind": "motion",
         "robot": robot_name,
@@ -151,6 +159,9 @@ def _generate_motion(
         "seed": seed,
         "softsense": __version__,
         "generator": "sinusoid-basis backtracking Adam v2",
+        # Only a chosen objective is recorded: the default stores stay as they were. The
+        # workers read it from here (`motion.run_restart`).
+        **({"objective": objective} if objective is not None else {}),
     }
     store = DatasetStore.create_or_resume(
         out,
@@ -158,7 +169,7 @@ def _generate_motion(
         motion.item_count(prof),
         motion.fields(robot, prof),
         settings,
-        motion.dataset_meta(robot, prof),
+        motion.dataset_meta(robot, prof, objective),
     )
     valid = _recheck(store).reshape(prof.restarts, prof.iterations)
     todo = [r for r in range(prof.restarts) if not valid[r].all()]

@@ -5,14 +5,19 @@ group g, ``a_g(t) = tanh(sum_k W[g, k] sin(2 pi f t + 2 pi k / K) + b[g])`` with
 phases of the robot's frequency f. Each *restart* draws random W, b (its own seed) and runs
 backtracking Adam on a task loss through the differentiable simulator (`CheckpointedRollout`):
 
-- legged robots: walk towards +x (loss = -x of the centre of mass at the end);
-- arms: reach a target point drawn per restart (loss = squared tip-to-target distance).
+- free robots: walk towards +x (loss = -x of the centre of mass at the end);
+- clamped robots (`softsense.control.open_loop.is_clamped`): reach a target point drawn per
+  restart (loss = squared tip-to-target distance);
+
+or any objective of the robot chosen by name (``objective``: e.g. ``explore``; recorded in the
+store's settings and as ``meta["objective"]``).
 
 A profile with ``vary=True`` (``heldout``) varies the controllers between restarts
 (`draw_restart`): each restart has its own objective (cycled through
-`softsense.control.open_loop.objectives`), a frequency (the robot's frequency times a
-log-uniform factor) and a scale of its random initial weights; the store records them per item
-(``objective``, ``frequency_hz``, ``init_scale``) and the objective names in ``meta``.
+`softsense.control.open_loop.objectives`, or the one chosen objective), a frequency (the
+robot's frequency times a log-uniform factor) and a scale of its random initial weights; the
+store records them per item (``objective``, ``frequency_hz``, ``init_scale``) and the
+objective names in ``meta["objectives"]`` (what the per-item ``objective`` indexes).
 
 Every rollout of every iteration is one item of the store -- from the first, nearly random
 motions to the optimised gait -- so the motions are varied. Per frame an item holds the
@@ -30,11 +35,14 @@ import numpy as np
 import warp as wp
 
 from ..control.open_loop import (
+    ALIASES,
     BASIS,
     BacktrackingAdam,
     Task,
     adam_moments,
     loss_and_gradient,
+    objective_by_name,
+    objective_names,
     objectives,
 )
 from ..robots import make_robot
@@ -117,10 +125,34 @@ def profile_settings(profile: MotionProfile) -> dict:
     return settings
 
 
+def chosen_objective(robot, profile: MotionProfile, objective: str | None) -> str | None:
+    """The objective name a dataset records (``settings["objective"]``), or None for the
+    default: ``objective`` (a name or an alias of `objective_names` (robot); a one-line
+    ValueError otherwise) in its canonical spelling; None when it is None, or when a fixed
+    profile is given its default objective anyway (the store is then the default one)."""
+    if objective is None:
+        return None
+    name = objective_names(robot)[objective_by_name(robot, objective)]
+    if not profile.vary and name == objectives(robot)[0]:
+        return None
+    return name
+
+
+def restart_objectives(
+    robot, profile: MotionProfile, objective: str | None = None
+) -> tuple[str, ...]:
+    """The objective names of a dataset's restarts, in the order `RestartDraw.objective`
+    indexes: ``vary``: `objectives` (robot) cycled, or the one ``objective``; fixed: the one
+    ``objective``, or the robot's default (its first objective)."""
+    if objective is not None:
+        return (ALIASES.get(objective, objective),)
+    return objectives(robot) if profile.vary else objectives(robot)[:1]
+
+
 @dataclass(frozen=True)
 class RestartDraw:
-    """The controller of one restart: the index ``objective`` into
-    `softsense.control.open_loop.objectives` (robot), the controller's frequency
+    """The controller of one restart: the index ``objective`` into `restart_objectives`
+    (by default `softsense.control.open_loop.objectives` (robot)), the controller's frequency
     ``frequency_hz`` (Hz) and the standard deviation ``init_scale`` of its random initial
     weights (dimensionless: the weights act inside a tanh)."""
 
@@ -134,14 +166,17 @@ class RestartDraw:
 VARY_STREAM = 1
 
 
-def draw_restart(robot, profile: MotionProfile, seed: int, restart: int) -> RestartDraw:
-    """The controller of restart ``restart`` of a dataset with base seed ``seed``.
+def draw_restart(
+    robot, profile: MotionProfile, seed: int, restart: int, objective: str | None = None
+) -> RestartDraw:
+    """The controller of restart ``restart`` of a dataset with base seed ``seed`` (and chosen
+    objective name ``objective``, `chosen_objective`; None: the default).
 
     Without ``profile.vary``: objective 0, the robot's frequency and ``profile.init_scale``
-    (nothing is drawn). With it: the objective cycles through the robot's objectives with
+    (nothing is drawn). With it: the objective cycles through `restart_objectives` with
     the restart (``restart % len(objectives)``, so every objective has as many restarts as
-    possible, give or take one, and a split by restart sees each in training); the frequency
-    is ``robot.frequency`` times a factor log-uniform in ``profile.frequency_factor`` and the
+    possible, give or take one, and a split by restart sees each in training; with one
+    chosen objective every restart has index 0); the frequency is ``robot.frequency`` times a factor log-uniform in ``profile.frequency_factor`` and the
     weight scale uniform in ``profile.init_scale_range``, both drawn from the generator
     ``(seed, restart, VARY_STREAM)``: the same for the same (seed, restart) in any worker.
     """
@@ -151,8 +186,8 @@ def draw_restart(robot, profile: MotionProfile, seed: int, restart: int) -> Rest
     low, high = profile.frequency_factor
     factor = float(np.exp(rng.uniform(np.log(low), np.log(high))))
     scale = float(rng.uniform(*profile.init_scale_range))
-    objective = restart % len(objectives(robot))
-    return RestartDraw(objective, float(robot.frequency) * factor, scale)
+    index = restart % len(restart_objectives(robot, profile, objective))
+    return RestartDraw(index, float(robot.frequency) * factor, scale)
 
 
 #: The per-item fields a ``vary`` profile adds: what `draw_restart` drew for the item's restart.
@@ -193,21 +228,24 @@ def run_restart(
     """Run (or finish) restart ``restart``, writing its items into the store at ``path``.
 
     Item index = restart * iterations + iteration. Iterations already in the store are
-    replayed (their checksums checked first) and the rest computed. Returns the number of items
-    written.
+    replayed (their checksums checked first) and the rest computed. The objective is the one
+    the store's settings name (``objective``; absent: the default), so every worker optimises
+    what the store records. Returns the number of items written.
     """
     import zarr
 
     store = DatasetStore(zarr.open_group(path, mode="r+"), path)
+    objective = store.settings.get("objective")
     robot = make_robot(robot_name)
     model, state = robot.finalize(device=device)
     cand = choose_candidates(
         robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
     )
     idx = wp.array(cand.astype(np.int32), dtype=wp.int32, device=model.device)
-    draw = draw_restart(robot, profile, seed, restart)
+    draw = draw_restart(robot, profile, seed, restart, objective)
     rng = np.random.default_rng([seed, restart])
-    task = Task(robot, model, state, rng, objective=draw.objective)
+    name = restart_objectives(robot, profile, objective)[draw.objective]
+    task = Task(robot, model, state, rng, objective=name)
     G = robot.num_groups
     weights = rng.normal(0.0, draw.init_scale, size=(G, BASIS + 1))
     drawn = (
@@ -273,7 +311,10 @@ def run_restart(
     return written
 
 
-def dataset_meta(robot, profile: MotionProfile) -> dict:
+def dataset_meta(robot, profile: MotionProfile, objective: str | None = None) -> dict:
+    """The store's meta: the robot, the candidates, the profile, the controller and, for a
+    chosen objective (`chosen_objective`), ``objective``; a ``vary`` profile adds
+    ``objectives``, the names its per-item ``objective`` indexes."""
     cand = choose_candidates(
         robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
     )
@@ -291,6 +332,8 @@ def dataset_meta(robot, profile: MotionProfile) -> dict:
         "profile": profile_settings(profile),
         "controller": f"tanh(sum_k W[g,k] sin(2 pi f t + 2 pi k/{BASIS}) + b[g])",
     }
+    if objective is not None:
+        meta["objective"] = objective
     if profile.vary:  # what the per-item ``objective`` indexes
-        meta["objectives"] = list(objectives(robot))
+        meta["objectives"] = list(restart_objectives(robot, profile, objective))
     return meta

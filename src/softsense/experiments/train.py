@@ -248,20 +248,7 @@ def _build(
     budget = method.budget(cfg.budget, n)
     if budget > n:
         raise ValueError(f"budget {budget} exceeds the {n} candidates of {cfg.data}")
-    colearn = CoLearningConfig(
-        budget=budget,
-        w_s=cfg.w_s,
-        w_s_growth=cfg.w_s_growth,
-        lr=cfg.lr,
-        logit_lr=cfg.logit_lr,
-        warmup_epochs=cfg.warmup_epochs,
-        max_sparsify_epochs=cfg.max_sparsify_epochs,
-        finetune_epochs=cfg.epochs,
-        seed=cfg.seed,
-        rounding=cfg.rounding,
-        greedy_pool=cfg.greedy_pool,
-        weight_decay=cfg.weight_decay,
-    )
+    colearn = CoLearningConfig.from_settings(cfg, budget, cfg.seed)
     score = _training_score(task, model, data)
     if bar is not None:
         score = bar.counting(score, "rounding: placements scored")

@@ -94,6 +94,26 @@ class CoLearningConfig:
     greedy_pool: int = 0
     weight_decay: float = 0.0
 
+    @classmethod
+    def from_settings(cls, settings: object, budget: int, seed: int) -> CoLearningConfig:
+        """The config of a holder of training settings with the same names (a run's
+        `RunConfig`, a `LearnedStrategy`): ``epochs`` is ``finetune_epochs``; a holder
+        without ``weight_decay`` trains with plain Adam."""
+        return cls(
+            budget=budget,
+            w_s=settings.w_s,
+            w_s_growth=settings.w_s_growth,
+            lr=settings.lr,
+            logit_lr=settings.logit_lr,
+            warmup_epochs=settings.warmup_epochs,
+            max_sparsify_epochs=settings.max_sparsify_epochs,
+            finetune_epochs=settings.epochs,
+            seed=int(seed),
+            rounding=settings.rounding,
+            greedy_pool=settings.greedy_pool,
+            weight_decay=getattr(settings, "weight_decay", 0.0),
+        )
+
     def __post_init__(self) -> None:
         if self.rounding not in ROUNDINGS:
             raise ValueError(f"rounding must be one of {ROUNDINGS}, got {self.rounding!r}")

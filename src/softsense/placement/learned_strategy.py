@@ -179,19 +179,7 @@ class LearnedStrategy:
                 estimator=self.estimator,
                 init_logit=init_logit,
             )
-        config = CoLearningConfig(
-            budget=budget,
-            w_s=self.w_s,
-            w_s_growth=self.w_s_growth,
-            lr=self.lr,
-            logit_lr=self.logit_lr,
-            warmup_epochs=self.warmup_epochs,
-            max_sparsify_epochs=self.max_sparsify_epochs,
-            finetune_epochs=self.epochs,
-            seed=int(seed),
-            rounding=self.rounding,
-            greedy_pool=self.greedy_pool,
-        )
+        config = CoLearningConfig.from_settings(self, budget, seed)
         # Greedy rounding's score(mask): the error with that mask on evenly spaced training
         # frames (experiments.train._training_score's rule; never the validation frames).
         idx = torch.linspace(0, cut - 1, min(SCORE_FRAMES, cut)).round().long()

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from .args import DATA_KINDS, SEED, WORKERS, check_out_dir, check_out_file
+from .sim import MESH_FLAGS, add_mesh_options, mesh_options
 
 
 def add_parsers(sub) -> None:
@@ -25,13 +26,16 @@ def add_parsers(sub) -> None:
         "gives. Kinds: grasp-shape (4 classes: square, diamond, triangle, no object), "
         "grasp-stiffness (ball, E log-uniform in [1e3, 1e6] Pa), motion (gradient-based "
         "optimisation of a sinusoid controller of --robot; every iteration of every restart "
-        "is stored).",
+        "is stored). --robot is a library robot or your own: a .toml/.yaml spec file or an "
+        ".stl/.obj/.ply mesh (with --spacing); resuming a store with another robot refuses.",
     )
     g.add_argument("kind", choices=DATA_KINDS, help="motion, grasp-shape or grasp-stiffness")
     g.add_argument(
         "--robot",
         default=None,
-        help="motion: the robot (biped2d, arm2d, ...); grasp: gripper2d (default)",
+        help="motion: a library robot (biped2d, arm2d, ...), a robot spec file (.toml, "
+        ".yaml) or a mesh file (.stl, .obj, .ply; see the mesh flags); grasp: gripper2d "
+        "(default)",
     )
     g.add_argument(
         "--profile",
@@ -56,6 +60,7 @@ def add_parsers(sub) -> None:
         help="run on Ray: a cluster address, 'auto' or 'local' (the store path must "
         "be visible to every node)",
     )
+    add_mesh_options(g)
     g.set_defaults(func=cmd_data_generate)
     i = dsub.add_parser(
         "inspect",
@@ -81,13 +86,22 @@ def cmd_data_generate(args) -> int:
     # Only motion datasets take --robot; the grasp kinds build gripper2d (data/grasp.py).
     if args.kind != "motion" and args.robot not in (None, "gripper2d"):
         raise ValueError(f"grasp datasets use the gripper2d robot, got --robot {args.robot}")
+    options = mesh_options(args)
+    robot = args.robot
+    if options:  # a mesh robot: built here, with its flags (a wrong use is refused there)
+        if args.kind != "motion" or robot is None:
+            flags = ", ".join(f for f, kw in MESH_FLAGS.items() if kw in options)
+            raise ValueError(f"{flags} fill a mesh --robot of a motion dataset")
+        from ..robots.resolve import resolve_robot
+
+        robot = resolve_robot(robot, **options)
     store = generate(
         args.kind,
         args.out,
         profile=args.profile,
         seed=args.seed,
         workers=args.workers,
-        robot=args.robot,
+        robot=robot,
         ray=args.ray,
         objective=args.objective,
     )

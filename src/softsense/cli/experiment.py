@@ -39,7 +39,13 @@ def add_parsers(sub) -> None:
         "finished run's metrics: runs.csv and grid.json, small enough to commit) and "
         "OUT/report.md, and printing the Table I-style table.",
     )
-    p.add_argument("--robots", nargs="+", default=["elephant2d"], help="library robots")
+    p.add_argument(
+        "--robots",
+        nargs="+",
+        default=["elephant2d"],
+        help="library robots, or your own robot's name when --data-dir holds its finished "
+        "store NAME-motion-PROFILE.zarr (softsense data generate motion --robot SPEC)",
+    )
     p.add_argument("--budgets", nargs="+", type=POSITIVE, default=[4, 5, 6], help="tau values")
     p.add_argument(
         "--methods",

@@ -18,6 +18,68 @@ from .args import (
     int_in,
 )
 
+#: The flags of a mesh ROBOT (`add_mesh_options`), named as `softsense.robots.resolve_robot`'s
+#: options: flag -> keyword.
+MESH_FLAGS = {
+    "--spacing": "spacing",
+    "--scale": "scale",
+    "--youngs": "youngs",
+    "--poisson": "poisson",
+    "--density": "density",
+    "--groups": "groups",
+    "--clamp": "clamp",
+}
+
+
+def add_mesh_options(p) -> None:
+    """Add the flags that fill a mesh robot (an .stl/.obj/.ply ROBOT; `resolve_robot`):
+    ``--spacing`` (required for a mesh), ``--scale``, ``--youngs``, ``--poisson``,
+    ``--density``, ``--groups`` and ``--clamp``. Read them back with `mesh_options`."""
+    g = p.add_argument_group("mesh robots (an .stl, .obj or .ply ROBOT)")
+    g.add_argument(
+        "--spacing",
+        type=float_in(0, 1, lo_open=True),
+        default=None,
+        metavar="M",
+        help="particle spacing in metres of the scaled mesh (required for a mesh)",
+    )
+    g.add_argument(
+        "--scale",
+        type=float_in(0, None, lo_open=True),
+        default=None,
+        help="factor on the mesh's vertices, e.g. 0.001 for a mesh in mm (default 1)",
+    )
+    g.add_argument(
+        "--youngs", type=float_in(0, None, lo_open=True), default=None, metavar="PA",
+        help="Young's modulus in Pa (default 5e4)",
+    )  # fmt: skip
+    g.add_argument("--poisson", type=float_in(), default=None, help="Poisson ratio (default 0.3)")
+    g.add_argument(
+        "--density", type=float_in(0, None, lo_open=True), default=None, metavar="KG_M3",
+        help="density in kg/m^3 (default 1000)",
+    )  # fmt: skip
+    g.add_argument(
+        "--groups",
+        type=int_in(1, 1024),
+        default=None,
+        metavar="K",
+        help="K actuator groups: slabs of equal particle count along the longest horizontal "
+        "axis (default: none, a passive body)",
+    )
+    g.add_argument(
+        "--clamp",
+        choices=("bottom", "none"),
+        default=None,
+        help="bottom: clamp the particles within one spacing of the lowest point (a "
+        "fixed-base robot); none (default): free",
+    )
+
+
+def mesh_options(args) -> dict:
+    """The mesh flags `add_mesh_options` added that were given, as `resolve_robot` keywords."""
+    options = {kw: getattr(args, kw, None) for kw in MESH_FLAGS.values()}
+    return {kw: value for kw, value in options.items() if value is not None}
+
 
 def add_parsers(sub) -> None:
     """Add ``robots``, ``show`` and ``simulate`` to ``sub``."""
@@ -37,27 +99,28 @@ def _add_robot_commands(sub) -> None:
     p = sub.add_parser(
         "show",
         help="draw a robot with its actuator groups and candidate sensors",
-        description=f"Draw ROBOT ({names}, or a .toml/.yaml spec file) at rest, coloured by "
-        "actuator group (grey = passive, dark = clamped), with the candidate sensor particles "
-        "marked.",
+        description=f"Draw ROBOT ({names}, a .toml/.yaml spec file or an .stl/.obj/.ply "
+        "mesh with --spacing) at rest, coloured by actuator group (grey = passive, dark = "
+        "clamped), with the candidate sensor particles marked.",
     )
-    p.add_argument("robot", help="library name or robot spec file")
+    p.add_argument("robot", help="library name, robot spec file or mesh file")
     p.add_argument("--out", default="robot.png", help="PNG to write (default: %(default)s)")
     p.add_argument(
         "--candidates", type=NONNEG, default=400, help="candidate sensors to mark (0: none)"
     )
     p.add_argument("--seed", type=SEED, default=0, help="seed of the candidate choice")
     p.add_argument("--size", type=int_in(16, MAX_IMAGE), default=512, help="image edge in pixels")
+    add_mesh_options(p)
     p.set_defaults(func=cmd_show)
 
     p = sub.add_parser(
         "simulate",
         help="simulate a robot under its default periodic actuation",
-        description=f"Simulate ROBOT ({names}, or a spec file) under its default periodic "
-        "actuation and write a video (.gif or .mp4) plus a JSON summary (distance travelled, "
-        "max strain, wall time).",
+        description=f"Simulate ROBOT ({names}, a spec file or a mesh file with --spacing) "
+        "under its default periodic actuation and write a video (.gif or .mp4) plus a JSON "
+        "summary (distance travelled, max strain, wall time).",
     )
-    p.add_argument("robot", help="library name or robot spec file")
+    p.add_argument("robot", help="library name, robot spec file or mesh file")
     p.add_argument(
         "--steps",
         type=int_in(1, MAX_STEPS),
@@ -80,24 +143,16 @@ def _add_robot_commands(sub) -> None:
         "(strain_xx, strain_yy, [strain_zz,] rate_xx, ...); default: %(default)s",
     )
     p.add_argument("--device", default=None, help="warp device (default: cuda if present)")
+    add_mesh_options(p)
     p.set_defaults(func=cmd_simulate)
 
 
-def _load_robot(name: str):
-    from ..robots.library import ROBOTS, make_robot
+def _load_robot(name: str, args=None):
+    """The robot ``name`` names (`softsense.robots.resolve_robot`: a library name, a spec
+    file, or a mesh file filled as the mesh flags of ``args`` say)."""
+    from ..robots.resolve import resolve_robot
 
-    if name in ROBOTS:
-        return make_robot(name)
-    path = Path(name)
-    if path.suffix.lower() in (".toml", ".yaml", ".yml"):
-        if not path.exists():
-            raise ValueError(f"robot spec file {path} does not exist")
-        from ..robots.spec import load_robot_spec
-
-        return load_robot_spec(path)
-    raise ValueError(
-        f"unknown robot {name!r}; available: {', '.join(ROBOTS)} or a .toml/.yaml spec"
-    )
+    return resolve_robot(name, **(mesh_options(args) if args is not None else {}))
 
 
 def _robot_colors(robot):
@@ -152,7 +207,7 @@ def cmd_show(args) -> int:
     from ..viz.frames import render_frame, view_box
 
     check_out_file(args.out)
-    robot = _load_robot(args.robot)
+    robot = _load_robot(args.robot, args)
     markers = None
     if args.candidates > 0:
         markers = choose_candidates(
@@ -188,7 +243,7 @@ def cmd_simulate(args) -> int:
     check_out_file(args.out)
     check_out_file(args.summary, "--summary")
     check_device(args.device)
-    robot = _load_robot(args.robot)
+    robot = _load_robot(args.robot, args)
     # Groups as in `show` (clamped particles dark); other fields through color_by.
     paint = (
         _robot_colors(robot)

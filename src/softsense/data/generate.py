@@ -17,15 +17,24 @@ from __future__ import annotations
 import multiprocessing as mp
 import sys
 from concurrent.futures import FIRST_COMPLETED, wait
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from .. import __version__
 from ..parallel import local_executor, pool_results, ray_results
-from ..robots import ROBOTS, make_robot
+from ..robots import (
+    ROBOTS,
+    Robot,
+    is_library_robot,
+    make_robot,
+    resolve_robot,
+    robot_fingerprint,
+)
+from ..robots.resolve import MESH_SUFFIXES, SPEC_SUFFIXES
 from . import grasp, motion
-from .store import DatasetStore
+from .store import DatasetError, DatasetStore
 
 KINDS = ("motion", "grasp-shape", "grasp-stiffness")
 
@@ -44,7 +53,7 @@ def generate(
     workers: int | None = None,
     progress: bool | None = None,
     max_items: int | None = None,
-    robot: str | None = None,
+    robot: str | Path | Robot | None = None,
     ray: str | None = None,
     objective: str | None = None,
 ) -> DatasetStore:
@@ -58,7 +67,12 @@ def generate(
         progress: draw a progress bar on stderr: True, False, or None (default) to draw it
             only when stderr is a terminal.
         max_items: (grasp) stop after writing this many new items.
-        robot: (motion) the library robot whose motions are generated.
+        robot: (motion) the robot whose motions are generated: a library name, a spec file
+            (``.toml``/``.yaml``/``.yml``), a mesh file (``.stl``/``.obj``/``.ply``; build it
+            with `softsense.robots.resolve_robot` to give its spacing and other options) or a
+            `Robot`. A library robot's store records its name; any other robot's also its
+            `softsense.robots.robot_fingerprint` (``settings["robot_fingerprint"]``) and its
+            body (``meta["body_rest_positions"]``), and resuming with another robot refuses.
         ray: run the items as Ray tasks: a cluster address, ``auto`` (the running cluster, or
             the Ray instance this process already started), or ``local`` (start one here).
             The store path must then be visible to every node (shared or object storage).
@@ -131,9 +145,68 @@ def _recheck(store: DatasetStore) -> np.ndarray:
     return valid
 
 
+def _motion_robot(robot: str | Path | Robot | None) -> tuple[Robot, str | Robot, dict]:
+    """(the robot, what the workers build it from, the settings that name it) of a motion
+    dataset: a library robot (by name, or a `Robot` equal to it) is named by its name only,
+    so its stores keep the settings they always had; any other robot (a spec or mesh file, a
+    `Robot`) by its name and `robot_fingerprint`, and the workers get the `Robot` itself (it
+    pickles, for a process pool and for Ray)."""
+    if robot is not None:
+        library = isinstance(robot, str) and robot in ROBOTS
+        built = make_robot(robot) if library else resolve_robot(robot)
+        library = library or is_library_robot(built)
+    if robot is None or (library and built.name == "gripper2d"):
+        choices = ", ".join(r for r in ROBOTS if r != "gripper2d")
+        raise ValueError(
+            f"motion datasets need --robot: a library robot ({choices}), a spec file "
+            f"({', '.join(SPEC_SUFFIXES)}) or a mesh file ({', '.join(MESH_SUFFIXES)}); "
+            f"got {robot if robot is None else built.name!r}"
+        )
+    if library:
+        return built, built.name, {"robot": built.name}
+    if built.num_groups == 0:
+        raise ValueError(
+            f"robot {built.name!r} has no actuator groups, and motion data optimises their "
+            "controllers: give it some (a spec region's group = 0, 1, ...; --groups for a mesh)"
+        )
+    return built, built, {"robot": built.name, "robot_fingerprint": robot_fingerprint(built)}
+
+
+def _check_same_robot(out: str, settings: dict) -> None:
+    """A one-line `DatasetError` when ``out`` already holds motion data of another robot (a
+    different name or `robot_fingerprint`), saying what differs and what to do; anything
+    else is left to `DatasetStore.create_or_resume`."""
+    try:
+        import zarr
+
+        have = dict(zarr.open_group(out, mode="r").attrs).get("settings")
+    except Exception:  # no store there, or not a readable one: create_or_resume decides
+        return
+    if not isinstance(have, dict) or have.get("kind") != "motion":
+        return
+    keys = ("robot", "robot_fingerprint")
+    stored, asked = ([d.get(k) for k in keys] for d in (have, settings))
+    if stored == asked:
+        return
+
+    def named(name, fingerprint) -> str:
+        return f"{name!r} ({fingerprint or 'the library robot'})"
+
+    what = []
+    if stored[0] != asked[0]:
+        what.append("its name")
+    if stored[1] != asked[1]:
+        what.append("its particles, groups, clamps, materials or frequency (fingerprint)")
+    raise DatasetError(
+        f"{out} holds motion data of robot {named(*stored)}, not of {named(*asked)}: "
+        f"{' and '.join(what)} differ; it was not changed. Resume with the robot it was "
+        "made with, or choose another --out (or delete it) to start anew"
+    )
+
+
 def _generate_motion(
     out: str,
-    robot_name: str | None,
+    robot_ref: str | Path | Robot | None,
     profile: str | motion.MotionProfile,
     seed: int,
     workers: int | None,
@@ -141,20 +214,17 @@ def _generate_motion(
     ray: str | None = None,
     objective: str | None = None,
 ) -> DatasetStore:
-    if robot_name not in ROBOTS or robot_name == "gripper2d":
-        choices = ", ".join(r for r in ROBOTS if r != "gripper2d")
-        raise ValueError(f"motion datasets need --robot, one of {choices}; got {robot_name!r}")
     if isinstance(profile, motion.MotionProfile):
         prof = profile
     elif profile in motion.PROFILES:
         prof = motion.PROFILES[profile]
     else:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(motion.PROFILES)}")
-    robot = make_robot(robot_name)
+    robot, worker_robot, named = _motion_robot(robot_ref)
     objective = motion.chosen_objective(robot, prof, objective)  # None: the default
     settings = {
         "kind": "motion",
-        "robot": robot_name,
+        **named,
         "profile": motion.profile_settings(prof),
         "seed": seed,
         "softsense": __version__,
@@ -163,13 +233,15 @@ def _generate_motion(
         # workers read it from here (`motion.run_restart`).
         **({"objective": objective} if objective is not None else {}),
     }
+    _check_same_robot(str(out), settings)
     store = DatasetStore.create_or_resume(
         out,
         "motion",
         motion.item_count(prof),
         motion.fields(robot, prof),
         settings,
-        motion.dataset_meta(robot, prof, objective),
+        # A user robot's store keeps its body: figures draw it (no library to rebuild it from).
+        motion.dataset_meta(robot, prof, objective, body=not isinstance(worker_robot, str)),
     )
     valid = _recheck(store).reshape(prof.restarts, prof.iterations)
     todo = [r for r in range(prof.restarts) if not valid[r].all()]
@@ -177,7 +249,7 @@ def _generate_motion(
         total=store.items,
         # A restart resumes after its last good iteration of an unbroken run from the first.
         initial=int(sum(np.cumprod(v).sum() for v in valid)),
-        desc=f"motion {robot_name} ({prof.name})",
+        desc=f"motion {robot.name} ({prof.name})",
         unit="rollout",
         file=sys.stderr,
         disable=None if progress is None else not progress,
@@ -185,19 +257,19 @@ def _generate_motion(
     workers = min(workers or mp.cpu_count(), max(1, len(todo)))
     try:
         if ray is not None:
-            jobs = {r: (store.path, robot_name, prof, seed, r) for r in todo}
+            jobs = {r: (store.path, worker_robot, prof, seed, r) for r in todo}
             for _, written in ray_results(ray, motion.run_restart, jobs):
                 bar.update(written)
         elif workers <= 1:
             for r in todo:
-                bar.update(motion.run_restart(store.path, robot_name, prof, seed, r))
+                bar.update(motion.run_restart(store.path, worker_robot, prof, seed, r))
         else:
             # Restarts are independent; each worker writes its own items (one chunk per item,
             # so no two processes ever write the same file).
             # Workers end themselves when this process dies (kill -9 included).
             with local_executor(workers) as pool:
                 pending = [
-                    pool.submit(motion.run_restart, store.path, robot_name, prof, seed, r)
+                    pool.submit(motion.run_restart, store.path, worker_robot, prof, seed, r)
                     for r in todo
                 ]
                 while pending:

@@ -45,7 +45,7 @@ from ..control.open_loop import (
     objective_names,
     objectives,
 )
-from ..robots import make_robot
+from ..robots import Robot, make_robot, robot_fingerprint
 from ..sensing import channel_names, choose_candidates, sensor_readings
 from ..sim.adjoint import CheckpointedRollout
 from .store import DatasetStore, Field
@@ -219,7 +219,7 @@ def fields(robot, profile: MotionProfile) -> dict[str, Field]:
 
 def run_restart(
     path: str,
-    robot_name: str,
+    robot: str | Robot,
     profile: MotionProfile,
     seed: int,
     restart: int,
@@ -227,16 +227,25 @@ def run_restart(
 ) -> int:
     """Run (or finish) restart ``restart``, writing its items into the store at ``path``.
 
-    Item index = restart * iterations + iteration. Iterations already in the store are
-    replayed (their checksums checked first) and the rest computed. The objective is the one
-    the store's settings name (``objective``; absent: the default), so every worker optimises
-    what the store records. Returns the number of items written.
+    ``robot``: a library robot's name (built here with `make_robot`) or the `Robot` itself
+    (a user robot: it pickles, so a process pool or Ray hands it over; its
+    `robot_fingerprint` must be the one the store's settings record). Item index = restart *
+    iterations + iteration. Iterations already in the store are replayed (their checksums
+    checked first) and the rest computed. The objective is the one the store's settings name
+    (``objective``; absent: the default), so every worker optimises what the store records.
+    Returns the number of items written.
     """
     import zarr
 
     store = DatasetStore(zarr.open_group(path, mode="r+"), path)
     objective = store.settings.get("objective")
-    robot = make_robot(robot_name)
+    robot = make_robot(robot) if isinstance(robot, str) else robot
+    recorded = store.settings.get("robot_fingerprint")
+    if recorded is not None and robot_fingerprint(robot) != recorded:
+        raise ValueError(
+            f"{path} records robot {recorded}, but this worker was given {robot.name!r} "
+            f"({robot_fingerprint(robot)}): pass the robot the store was made with"
+        )
     model, state = robot.finalize(device=device)
     cand = choose_candidates(
         robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
@@ -311,10 +320,26 @@ def run_restart(
     return written
 
 
-def dataset_meta(robot, profile: MotionProfile, objective: str | None = None) -> dict:
+#: Most particles a store's ``meta["body_rest_positions"]`` holds (an evenly strided subset
+#: of a larger body): enough to draw the body, a small part of the store's attributes.
+MAX_BODY_POINTS = 5000
+
+
+def body_points(robot) -> np.ndarray:
+    """(P',) indices of the particles that draw ``robot``'s body: all of them, or every k-th
+    when there are more than `MAX_BODY_POINTS` (k = ceil(P / MAX_BODY_POINTS))."""
+    P = robot.num_particles
+    return np.arange(0, P, -(-P // MAX_BODY_POINTS))
+
+
+def dataset_meta(
+    robot, profile: MotionProfile, objective: str | None = None, body: bool = False
+) -> dict:
     """The store's meta: the robot, the candidates, the profile, the controller and, for a
     chosen objective (`chosen_objective`), ``objective``; a ``vary`` profile adds
-    ``objectives``, the names its per-item ``objective`` indexes."""
+    ``objectives``, the names its per-item ``objective`` indexes. ``body`` (user robots,
+    which no library rebuilds): ``body_rest_positions``, (P', d) rest positions (m, the
+    robot's frame, as the candidates') of `body_points`, and ``body_particles``, P."""
     cand = choose_candidates(
         robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
     )
@@ -334,6 +359,9 @@ def dataset_meta(robot, profile: MotionProfile, objective: str | None = None) ->
     }
     if objective is not None:
         meta["objective"] = objective
+    if body:
+        meta["body_rest_positions"] = robot.x[body_points(robot)].round(6).tolist()
+        meta["body_particles"] = robot.num_particles
     if profile.vary:  # what the per-item ``objective`` indexes
         meta["objectives"] = list(restart_objectives(robot, profile, objective))
     return meta

@@ -191,6 +191,7 @@ def _robot_section(robot: str, records: list[RunRecord], figs: Figures) -> list[
                                 p,
                                 f"{r.method}, tau = {r.tau}",
                                 body=task.body(),
+                                data=r.config.get("data"),
                             ),
                             f"{method} tau={tau}",
                         )
@@ -228,6 +229,7 @@ def _robot_section(robot: str, records: list[RunRecord], figs: Figures) -> list[
                     p,
                     title=f"{robot}, tau = {r.tau}: sensor contributions",
                     body=task.body(),
+                    data=r.config.get("data"),
                 ),
                 f"{robot} contributions tau={tau}",
             ),

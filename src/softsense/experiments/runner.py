@@ -99,8 +99,11 @@ def folder_of(grid: GridConfig, cfg: RunConfig) -> Path:
 def ensure_datasets(grid: GridConfig, workers: int | None, ray: str | None, progress: bool):
     """Generate (or finish) the dataset of every problem of the grid."""
     from ..data.generate import generate
+    from ..robots import ROBOTS
 
     for task, robot, problem in _problems(grid):
+        if robot not in ROBOTS:  # a user robot: its store is there (validate_grid checked)
+            continue
         generate(
             task.dataset_kind,
             str(dataset_path(grid, task, problem)),

@@ -63,7 +63,8 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
     """Check every setting of ``grid`` (and the worker count) before any work starts; raises
     ValueError (one line: what is wrong and what is allowed) and touches no file.
 
-    Checks: tasks, methods and (for proprioception) robots are known names; budgets are
+    Checks: tasks, methods and (for proprioception) robots are known names -- or, for a
+    robot not in the library, that its finished store is there (`user_robot_store`); budgets are
     integers >= 1 and at most the profile's candidates; seeds >= 1; the profile exists for
     every task; ``workers`` >= 1 when given; ``run`` is a `RunSettings` (or a dict of only its
     fields), each valid for every task and method of the grid (epochs, estimator, rounding,
@@ -73,9 +74,7 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
     tasks = _names("tasks", grid.tasks, tuple(TASKS))
     methods = _names("methods", grid.methods, METHODS)
     if any(TASKS[t].robot is None for t in tasks):  # tasks that run on every grid robot
-        from ..robots import ROBOTS
-
-        _names("robots", grid.robots, tuple(ROBOTS))
+        _check_robots(grid, [TASKS[t] for t in tasks if TASKS[t].robot is None])
     budgets = grid.budgets
     if not isinstance(budgets, (list, tuple)) or not budgets:
         raise ValueError(f"budgets must be a non-empty list of integers >= 1, got {budgets!r}")
@@ -118,6 +117,73 @@ def validate_grid(grid: GridConfig, workers: int | None = None) -> None:
     check_output_folder(grid.out, "out (--out)")
     if grid.data_dir:
         check_output_folder(grid.data_dir, "data_dir (--data-dir)")
+
+
+def user_robot_store(grid: GridConfig, task, robot: str) -> Path:
+    """Where the grid reads the store of ``robot`` for ``task`` (as `runner.dataset_path`:
+    ``data_dir``, default ``OUT/data``, then `LearningTask.dataset_file`)."""
+    base = Path(grid.data_dir) if grid.data_dir else Path(grid.out) / "data"
+    return base / task.dataset_file(task.problem(robot), grid.profile)
+
+
+def _check_robots(grid: GridConfig, tasks: list) -> None:
+    """Every robot of ``grid.robots`` is a library robot, or a user robot (a spec, a mesh, a
+    script's `Robot`) whose finished store the grid finds (`user_robot_store`): a motion
+    store of that robot (``settings["robot"]``) and the grid's profile, every item done. The
+    grid never generates a user robot's data: it cannot rebuild the robot from its name."""
+    from ..robots import ROBOTS
+
+    robots = grid.robots
+    if isinstance(robots, str) or not isinstance(robots, (list, tuple)) or not robots:
+        raise ValueError(
+            f"robots must be a non-empty list of library robots ({', '.join(ROBOTS)}) or of "
+            f"user robots with a store in --data-dir, got {robots!r}"
+        )
+    for robot in robots:
+        if robot in ROBOTS:
+            continue
+        for task in tasks:
+            _check_user_store(grid, task, robot, user_robot_store(grid, task, robot))
+
+
+def _check_user_store(grid: GridConfig, task, robot: object, path: Path) -> None:
+    """ValueError (one line) unless ``path`` holds the finished store of user robot
+    ``robot`` for ``task`` at the grid's profile."""
+    from ..robots import ROBOTS
+
+    make = (
+        f"softsense data generate {task.dataset_kind} --robot SPEC_OR_MESH --profile "
+        f"{grid.profile} --out {path}"
+    )
+    if not isinstance(robot, str) or not (path.is_dir()):
+        raise ValueError(
+            f"unknown robot {robot!r}: not a library robot ({', '.join(ROBOTS)}) and no store "
+            f"{path} of it; make one first ({make}, with the robot named {robot!r}) or pass "
+            "--data-dir"
+        )
+    from ..data.store import open_dataset  # Zarr only when a user robot is named
+
+    try:
+        store = open_dataset(path)
+    except ValueError as err:
+        raise ValueError(f"robot {robot!r}: {err}") from None
+    settings = store.settings if isinstance(store.settings, dict) else {}
+    profile = settings.get("profile", {})
+    problems = []
+    if store.kind != task.dataset_kind:
+        problems.append(f"it holds {store.kind} data, not {task.dataset_kind}")
+    if settings.get("robot") != robot:
+        problems.append(f"it holds robot {settings.get('robot')!r}, not {robot!r}")
+    if isinstance(profile, dict) and profile.get("name") != grid.profile:
+        problems.append(f"its profile is {profile.get('name')!r}, not {grid.profile!r}")
+    if problems:
+        raise ValueError(f"store {path} of robot {robot!r}: {'; '.join(problems)}")
+    done = store.done_mask()
+    if not done.all():
+        raise ValueError(
+            f"store {path} of robot {robot!r} is unfinished ({int(done.sum())} of {store.items} "
+            f"items): finish it with the command that made it ({make})"
+        )
 
 
 def _check_manual(grid: GridConfig, tasks: list[str]) -> None:

@@ -68,6 +68,41 @@ def robot_rest(robot_name: str, grasp: bool = False) -> np.ndarray:
     return np.asarray(make_robot(robot_name).x, np.float64)
 
 
+def body_positions(robot_name: str, data: str | Path | None = None) -> np.ndarray | None:
+    """(P, d) rest positions (m, the robot's frame) to draw ``robot_name``'s body from, or
+    None when there is nothing to draw it from.
+
+    A library robot is built (`robot_rest`). Any other robot (a spec, a mesh: no library
+    rebuilds it) is read from its motion store ``data`` (a run's ``config["data"]``): the
+    store's ``meta["body_rest_positions"]`` (written for user robots,
+    `softsense.data.motion.dataset_meta`), else its candidates' rest positions (a sparse
+    outline, all a store made before kept). None without a readable store."""
+    from softsense.robots import ROBOTS
+
+    if robot_name in ROBOTS:
+        return robot_rest(robot_name)
+    if data is None or not Path(data).is_dir():
+        return None
+    from softsense.data.store import open_dataset  # viz sits above data in the flow
+
+    try:
+        meta = open_dataset(data).meta
+    except ValueError:  # not a store (any more): draw without the body
+        return None
+    for key in ("body_rest_positions", "candidate_rest_positions"):
+        x = np.asarray(meta.get(key, []), np.float64)
+        if x.ndim == 2 and len(x):
+            return x
+    return None
+
+
+def _body_of(robot_name: str, body, data) -> np.ndarray | None:
+    """``body`` as positions, else `body_positions` (robot_name, data)."""
+    if body is not None:
+        return np.asarray(body, np.float64)
+    return body_positions(robot_name, data)
+
+
 def _draw_body(ax, x: np.ndarray, size: float = 2.0) -> None:
     """The robot at rest as small grey dots; 3D gets depth shading (far = lighter)."""
     uv, depth = project(x)
@@ -193,21 +228,27 @@ def placement_picture(
     path: str | Path,
     title: str = "",
     body: np.ndarray | None = None,
+    data: str | Path | None = None,
 ) -> Path:
     """The robot at rest in grey with the chosen sensors as big coloured markers.
 
     Args:
-        robot_name: library robot (`softsense.robots.make_robot`) drawn as the body.
+        robot_name: the robot drawn as the body: a library robot
+            (`softsense.robots.make_robot`), or a user robot read from its store ``data``.
         rest_positions: (tau, d) rest positions (m) of the selected sensors, in the robot's own
             frame (as `Placement.rest_positions` stores them).
         body: optional (P, d) positions to draw instead of the library robot (e.g. a custom
             shape or positions in another frame).
+        data: the run's motion store (`body_positions`): where a user robot's body is read
+            from. Without a body to draw, the sensors are drawn alone (the title says so).
     """
-    x = robot_rest(robot_name) if body is None else np.asarray(body, np.float64)
-    s = np.asarray(rest_positions, np.float64).reshape(-1, x.shape[1])
+    x = _body_of(robot_name, body, data)
+    s = np.asarray(rest_positions, np.float64)
+    s = s.reshape(-1, s.shape[-1] if x is None else x.shape[1])
     fig = _figure(4.0, 4.0)
     ax = fig.add_subplot()
-    _draw_body(ax, x)
+    if x is not None:
+        _draw_body(ax, x)
     suv, _ = project(s)
     ax.scatter(
         suv[:, 0],
@@ -218,7 +259,8 @@ def placement_picture(
         linewidths=1.2,
         zorder=3,
     )
-    ax.set_title(title or f"{robot_name}: {len(s)} sensors", fontsize=10)
+    title = title or f"{robot_name}: {len(s)} sensors"
+    ax.set_title(title + ("" if x is not None else " (body not found)"), fontsize=10)
     return _save(fig, path)
 
 
@@ -230,6 +272,7 @@ def contribution_map(
     title: str = "",
     reference: float | None = None,
     body: np.ndarray | None = None,
+    data: str | Path | None = None,
 ) -> Path:
     """Sensors coloured by their contribution (Fig. 4 left of the paper, as a single map).
 
@@ -240,16 +283,20 @@ def contribution_map(
         reference: optional error with every sensor on; when given the colour is the increase
             over it, i.e. what the sensor adds.
         body: optional (P, d) positions drawn instead of the library robot.
+        data: the run's motion store, where a user robot's body is read from (as in
+            `placement_picture`).
     """
-    x = robot_rest(robot_name) if body is None else np.asarray(body, np.float64)
-    s = np.asarray(rest_positions, np.float64).reshape(-1, x.shape[1])
+    x = _body_of(robot_name, body, data)
+    s = np.asarray(rest_positions, np.float64)
+    s = s.reshape(-1, s.shape[-1] if x is None else x.shape[1])
     c = np.asarray(contributions, np.float64).reshape(-1)
     if len(c) != len(s):
         raise ValueError(f"{len(c)} contributions for {len(s)} sensors")
     value = c - reference if reference is not None else c
     fig = _figure(4.8, 4.0)
     ax = fig.add_subplot()
-    _draw_body(ax, x)
+    if x is not None:
+        _draw_body(ax, x)
     suv, _ = project(s)
     sc = ax.scatter(
         suv[:, 0],
@@ -269,7 +316,8 @@ def contribution_map(
         else ("test error without this sensor")
     )
     fig.colorbar(sc, ax=ax, shrink=0.8, label=label)
-    ax.set_title(title or f"{robot_name}: sensor contributions", fontsize=10)
+    title = title or f"{robot_name}: sensor contributions"
+    ax.set_title(title + ("" if x is not None else " (body not found)"), fontsize=10)
     return _save(fig, path)
 
 

@@ -11,11 +11,12 @@ Subcommands:
   report      tables, statistics and figures of an experiment folder
   control     walk with a controller that reads only tau sensors through the learned observer
   export      the deployed observer of a finished run (tau-sensor input) as ONNX
+  place       where one robot (library, spec or mesh) should carry N sensors: data, grid, answer
   bench sim   simulator throughput (particle-steps/s), forward and forward+backward
   bench train proprioception training throughput and deployed observer latency
 
 One module per command family: `demo`, `sim` (robots, show, simulate), `pick`, `data`,
-`experiment` (experiment, report), `control`, `export` and `bench`. Each has an
+`experiment` (experiment, report), `control`, `export`, `place` and `bench`. Each has an
 ``add_parsers(sub)`` that adds its subcommands (``set_defaults(func=cmd_...)``) and holds those
 ``cmd_*`` functions, which import the heavy packages (Warp, PyTorch, robots) only when they run.
 The checks they share (range-checked numbers, output paths, ``--device``, the one-line-error
@@ -29,7 +30,7 @@ import argparse
 import os
 import sys
 
-from . import bench, control, data, demo, experiment, export, pick, sim
+from . import bench, control, data, demo, experiment, export, pick, place, sim
 from .args import VERBOSE_ENV, Parser, one_line, stdout_broken
 
 
@@ -50,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         "SOFTSENSE_VERBOSE=1",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for family in (demo, sim, pick, data, experiment, control, export, bench):
+    for family in (demo, sim, pick, data, experiment, control, export, place, bench):
         family.add_parsers(sub)
     return parser
 

@@ -43,3 +43,39 @@ def test_bench_sim_is_quiet_when_stderr_is_not_a_terminal(capsys):
     run_sim_benchmark(dim=2, steps=2, backward_steps=2, repeats=1, peer=False)  # progress=None
     out, err = capsys.readouterr()
     assert not _phase_lines(err) and not _phase_lines(out)
+
+
+def test_own_robot_finger_is_a_clamped_two_chamber_finger_that_bends_both_ways():
+    """examples/own_robot/finger.toml (the robot `softsense place` is shown on): clamped at its
+    base, two chambers of the same size, and each chamber alone bends the tip to its own side,
+    by the same amount, with a finite state."""
+    import numpy as np
+
+    from softsense.control.open_loop import is_clamped
+    from softsense.robots import is_library_robot, resolve_robot
+    from softsense.sim.solver import as_actuation, rollout
+
+    robot = resolve_robot(EXAMPLES / "own_robot" / "finger.toml")
+    assert robot.name == "finger" and robot.dim == 2 and not is_library_robot(robot)
+    assert 600 <= robot.num_particles <= 1000 and robot.num_groups == 2
+    assert is_clamped(robot)  # a fixed-base robot: its motion data reaches
+    x0 = robot.x
+    clamped_y, free_y = x0[robot.clamped, 1], x0[~robot.clamped, 1]
+    assert clamped_y.max() < free_y.min() and clamped_y.max() - clamped_y.min() < 0.02  # a base
+    left, right = robot.group == 0, robot.group == 1
+    assert left.sum() == right.sum()
+    assert x0[left, 0].max() < x0[right, 0].min()  # group 0 is the left chamber
+    model, state = robot.finalize()
+    x0 = state.x.numpy()
+    tip = x0[:, 1] > x0[:, 1].max() - 0.02
+    assert (robot.group[tip] == -1).all()  # a passive tip
+    steps = int(0.25 / model.dt)
+    shift = []
+    for group in (0, 1):
+        act = np.zeros((steps, model.num_groups))
+        act[:, group] = robot.amplitude
+        x = rollout(model, state, as_actuation(model, act)).x.numpy()
+        assert np.isfinite(x).all()
+        shift.append(float((x[tip, 0] - x0[tip, 0]).mean()))
+    assert shift[0] < -0.03 and shift[1] > 0.03  # left chamber: tip left; right: right
+    assert abs(shift[0] + shift[1]) < 0.1 * abs(shift[0])  # mirror images

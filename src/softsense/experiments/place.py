@@ -108,13 +108,20 @@ def _check(robot, library: bool, budget: int, profile: str, seeds: int, objectiv
     return prof, objective
 
 
-def settings_changes(want: dict, have: dict) -> list[str]:
+def settings_changes(want: dict, have: dict, prefix: str = "") -> list[str]:
     """What differs between the settings `place` would record (``want``) and those a folder
-    holds (``have``), one ``name: old -> new`` per setting (``--workers`` is not a setting)."""
+    holds (``have``), one ``name: old -> new`` per setting (``--workers`` is not a setting);
+    a table on both sides (``run``, ``mesh_options``) is compared key by key, so a changed
+    training setting reads ``run.epochs: 2 -> 3``."""
     changes = []
     for key in sorted(set(want) | set(have)):
-        if want.get(key) != have.get(key):
-            changes.append(f"{key}: {json.dumps(have.get(key))} -> {json.dumps(want.get(key))}")
+        new, old = want.get(key), have.get(key)
+        if new == old:
+            continue
+        if isinstance(new, dict) and isinstance(old, dict):
+            changes += settings_changes(new, old, f"{prefix}{key}.")
+        else:
+            changes.append(f"{prefix}{key}: {json.dumps(old)} -> {json.dumps(new)}")
     return changes
 
 

@@ -177,7 +177,10 @@ def _check_user_store(grid: GridConfig, task, robot: object, path: Path) -> None
     if isinstance(profile, dict) and profile.get("name") != grid.profile:
         problems.append(f"its profile is {profile.get('name')!r}, not {grid.profile!r}")
     if problems:
-        raise ValueError(f"store {path} of robot {robot!r}: {'; '.join(problems)}")
+        raise ValueError(
+            f"store {path} of robot {robot!r}: {'; '.join(problems)}; make it with the robot "
+            f"named {robot!r} ({make}) or pass the --data-dir that holds it"
+        )
     done = store.done_mask()
     if not done.all():
         raise ValueError(

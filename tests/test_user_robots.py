@@ -368,6 +368,19 @@ def test_show_a_mesh(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and not (tmp_path / "no.png").exists()
 
 
+def test_show_a_small_mesh_marks_every_free_particle(tmp_path, capsys):
+    """Fewer free particles than the default 400 candidates: all of them are marked (the
+    default is capped), where a fixed 400 refused the robot."""
+    mesh = _box(tmp_path / "cube.obj", (0.04, 0.04, 0.04))  # 4 x 4 x 4 = 64 particles
+    out = tmp_path / "cube.png"
+    args = ["show", str(mesh), "--spacing", "0.01", "--clamp", "bottom", "--size", "64"]
+    assert main([*args, "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "64 particles" in said and "32 candidate" in said  # the 2 lowest layers clamped
+    assert main([*args, "--out", str(out), "--candidates", "400"]) == 2  # asked: refused
+    assert capsys.readouterr().err.startswith("softsense: error:")
+
+
 def test_data_generate_a_spec_robot_and_mesh_flags(starfish_store, tmp_path, capsys):
     out = tmp_path / "cli.zarr"
     args = ["data", "generate", "motion", "--robot", str(STARFISH), "--profile", "smoke"]

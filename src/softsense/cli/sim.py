@@ -106,7 +106,11 @@ def _add_robot_commands(sub) -> None:
     p.add_argument("robot", help="library name, robot spec file or mesh file")
     p.add_argument("--out", default="robot.png", help="PNG to write (default: %(default)s)")
     p.add_argument(
-        "--candidates", type=NONNEG, default=400, help="candidate sensors to mark (0: none)"
+        "--candidates",
+        type=NONNEG,
+        default=None,
+        help="candidate sensors to mark (0: none; default: 400, or every unclamped particle of "
+        "a robot with fewer)",
     )
     p.add_argument("--seed", type=SEED, default=0, help="seed of the candidate choice")
     p.add_argument("--size", type=int_in(16, MAX_IMAGE), default=512, help="image edge in pixels")
@@ -209,9 +213,12 @@ def cmd_show(args) -> int:
     check_out_file(args.out)
     robot = _load_robot(args.robot, args)
     markers = None
-    if args.candidates > 0:
+    count = args.candidates
+    if count is None:  # the motion profiles' 400, capped for a small robot (a coarse mesh)
+        count = min(400, robot.num_particles - len(robot.clamped_indices))
+    if count > 0:
         markers = choose_candidates(
-            robot.num_particles, args.candidates, seed=args.seed, exclude=robot.clamped_indices
+            robot.num_particles, count, seed=args.seed, exclude=robot.clamped_indices
         )
     img = render_frame(
         robot.x,

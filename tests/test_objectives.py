@@ -14,6 +14,7 @@ from softsense.control.open_loop import (
     ARM_OBJECTIVES,
     LEGGED_OBJECTIVES,
     Task,
+    default_tip,
     explore_loss,
     is_clamped,
     objective_by_name,
@@ -220,3 +221,16 @@ def test_the_flag_help_names_every_objective():
     )
     for name in (*LEGGED_OBJECTIVES, *ARM_OBJECTIVES, *EXTRA_OBJECTIVES, *ALIASES):
         assert name in help_text
+
+
+def test_default_tip_is_the_top_row_of_a_small_lattice():
+    """A 12 x 12 lattice: its top row is 8 % of the particles, so the 95 % quantile is the
+    row's own height and 'above it' is empty; the tip is then that row. A cloud with no ties
+    keeps the strict top 5 %; arm2d's tip is what it was (the strict rule found particles)."""
+    g = np.stack(np.meshgrid(np.arange(12.0), np.arange(12.0)), -1).reshape(-1, 2) * 0.005
+    tip = default_tip(g)
+    assert tip.sum() == 12 and np.all(g[tip, 1] == g[:, 1].max())
+    cloud = np.random.default_rng(0).uniform(size=(1000, 2))
+    assert default_tip(cloud).sum() == 50
+    x = np.asarray(make_robot("arm2d").x, np.float64)
+    np.testing.assert_array_equal(default_tip(x), x[:, 1] > np.quantile(x[:, 1], 0.95))

@@ -394,3 +394,27 @@ def test_data_generate_a_spec_robot_and_mesh_flags(starfish_store, tmp_path, cap
     assert err.startswith("softsense: error:")
     assert "--spacing fill a mesh --robot of a motion dataset" in err
     assert len(err.splitlines()) == 1 and not grasp.exists()
+
+
+def test_a_robot_with_fewer_free_particles_than_candidates_gets_them_all(tmp_path):
+    """A 2D block of 12 x 12 = 144 particles, its two lowest rows clamped, under a profile
+    asking for 400 candidates: the store's candidates are the 120 unclamped particles (a
+    fixed 400 refused the robot), readings (T, 120, 4)."""
+    spec = tmp_path / "block.toml"
+    spec.write_text(
+        'name = "block"\ndim = 2\nspacing = 0.005\n\n'
+        '[[regions]]\nshape = { type = "box", lo = [0.1, 0.0], hi = [0.16, 0.06] }\ngroup = 0\n'
+        "fiber = [1, 0]\n\n"
+        '[[regions]]\nshape = { type = "box", lo = [0.1, 0.0], hi = [0.16, 0.01] }\n'
+        "clamped = true\n",
+        encoding="utf-8",
+    )
+    robot = resolve_robot(spec)
+    free = robot.num_particles - int(robot.clamped.sum())
+    assert free < 400 < robot.num_particles + 400
+    profile = replace(PROFILES["smoke"], candidates=400)
+    store = generate("motion", str(tmp_path / "b.zarr"), profile=profile, robot=spec, workers=1)
+    cand = np.asarray(store.meta["candidates"])
+    assert len(cand) == free and not robot.clamped[cand].any()
+    assert store.read_item(0)["readings"].shape == (profile.frames, free, 4)
+    assert store.done_mask().all()

@@ -79,8 +79,13 @@ TIP_QUANTILE = 0.95
 
 
 def default_tip(x: np.ndarray) -> np.ndarray:
-    """(P,) bool: the top 5 % of the particles at positions ``x`` (P, d), m (axis 1 is up)."""
-    return x[:, 1] > np.quantile(x[:, 1], TIP_QUANTILE)
+    """(P,) bool: the top 5 % of the particles at positions ``x`` (P, d), m (axis 1 is up):
+    those above the 95 % quantile of height, or the top lattice row when that row holds more
+    than 5 % of the particles (a small body: the quantile is then the row's height itself)."""
+    y = x[:, 1]
+    q = np.quantile(y, TIP_QUANTILE)
+    tip = y > q
+    return tip if tip.any() else y >= q
 
 
 def tip_mask(robot, tip=None) -> np.ndarray:

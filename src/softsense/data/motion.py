@@ -198,9 +198,25 @@ VARY_FIELDS = {
 }
 
 
+def candidate_count(robot, profile: MotionProfile) -> int:
+    """N, the candidate sensors of ``robot``'s motion store: the profile's ``candidates``, or
+    every unclamped particle of a robot with fewer (a small user robot)."""
+    return min(profile.candidates, robot.num_particles - len(robot.clamped_indices))
+
+
+def _candidates(robot, profile: MotionProfile) -> np.ndarray:
+    """(N,) the candidate particles (`candidate_count` of them, seed 0, never clamped)."""
+    return choose_candidates(
+        robot.num_particles,
+        candidate_count(robot, profile),
+        seed=0,
+        exclude=robot.clamped_indices,
+    )
+
+
 def fields(robot, profile: MotionProfile) -> dict[str, Field]:
     """The per-item fields of a motion store (a ``vary`` profile adds `VARY_FIELDS`)."""
-    T, N, d, G = profile.frames, profile.candidates, robot.dim, robot.num_groups
+    T, N, d, G = profile.frames, candidate_count(robot, profile), robot.dim, robot.num_groups
     return {
         "readings": Field((T, N, 2 * d), "float32"),
         "target_x": Field((T, N, d), "float32"),
@@ -247,9 +263,7 @@ def run_restart(
             f"({robot_fingerprint(robot)}): pass the robot the store was made with"
         )
     model, state = robot.finalize(device=device)
-    cand = choose_candidates(
-        robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
-    )
+    cand = _candidates(robot, profile)
     idx = wp.array(cand.astype(np.int32), dtype=wp.int32, device=model.device)
     draw = draw_restart(robot, profile, seed, restart, objective)
     rng = np.random.default_rng([seed, restart])
@@ -340,9 +354,7 @@ def dataset_meta(
     ``objectives``, the names its per-item ``objective`` indexes. ``body`` (user robots,
     which no library rebuilds): ``body_rest_positions``, (P', d) rest positions (m, the
     robot's frame, as the candidates') of `body_points`, and ``body_particles``, P."""
-    cand = choose_candidates(
-        robot.num_particles, profile.candidates, seed=0, exclude=robot.clamped_indices
-    )
+    cand = _candidates(robot, profile)
     meta = {
         "robot": {
             "name": robot.name,

@@ -292,7 +292,7 @@ def test_help_names_the_phases_and_the_outputs(capsys):
     ("budget", "prefix", "text"),
     [
         ("0", "softsense place: error: ", "argument --budget: expected an integer in [1,"),
-        ("33", "softsense: error: ", "--budget 33 exceeds the 32 candidate sensors"),
+        ("33", "softsense: error: ", "--budget 33 exceeds the 32 candidate sensors of finger"),
     ],
     ids=["zero", "more-than-the-candidates"],
 )
@@ -326,13 +326,8 @@ def test_a_mesh_without_spacing_exits_2_in_one_line(tmp_path):
             ["--spacing", "0.01", "--groups", "2", "--density", "1e6"],
             "Material density = 1000000.0 kg/m^3 is out of range",
         ),
-        (
-            ["--spacing", "0.01", "--groups", "2", "--poisson", "0.35", "--density", "1100"]
-            + ["--youngs", "1e5", "--scale", "1", "--clamp", "bottom"],
-            "--budget 33 exceeds the 32 candidate sensors",  # the mesh was built: next check
-        ),
     ],
-    ids=["no-groups", "poisson", "density", "every-flag"],
+    ids=["no-groups", "poisson", "density"],
 )
 def test_every_mesh_flag_reaches_the_mesh(tmp_path, flags, text):
     """The mesh flags are `resolve_robot`'s options: each is read (a bad value is refused by
@@ -345,6 +340,29 @@ def test_every_mesh_flag_reaches_the_mesh(tmp_path, flags, text):
     code, _, stderr = place_cli(mesh, out, *flags, budget=33)
     assert code == 2 and stderr.count("\n") == 1
     assert stderr.startswith("softsense: error: ") and text in stderr, stderr
+    assert not out.exists()
+
+
+def test_a_small_mesh_offers_its_unclamped_particles_as_candidates(tmp_path):
+    """With every mesh flag given, the mesh builds (clamped at its base), and a budget above
+    its unclamped particles (fewer than the profile's 32 candidates) is refused naming them."""
+    import trimesh
+
+    from softsense.robots import resolve_robot
+
+    mesh = tmp_path / "block.stl"
+    trimesh.creation.box(extents=(0.04, 0.04, 0.04)).export(mesh)
+    options = dict(spacing=0.0134, groups=2, clamp="bottom", poisson=0.35, density=1100.0)
+    options.update(youngs=1e5, scale=1.0)
+    robot = resolve_robot(mesh, **options)
+    free = robot.num_particles - len(robot.clamped_indices)
+    assert 0 < free < 32  # the clamp took the bottom layers
+    flags = [f"--{key}={value}" for key, value in options.items()]
+    out = tmp_path / "out"
+    code, _, stderr = place_cli(mesh, out, *flags, budget=free + 1)
+    assert code == 2 and stderr.count("\n") == 1
+    assert stderr.startswith("softsense: error: ")
+    assert f"--budget {free + 1} exceeds the {free} candidate sensors of block" in stderr
     assert not out.exists()
 
 

@@ -54,7 +54,8 @@ def add_parsers(sub) -> None:
         type=POSITIVE,
         metavar="N",
         required=True,
-        help="N, the number of sensors, 1 to the profile's candidate sensors (required)",
+        help="N, the number of sensors, 1 to the robot's candidate sensors (the profile's "
+        "count, or its unclamped particles if fewer) (required)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder DIR (required)")
     p.add_argument(

@@ -90,10 +90,11 @@ def _check(robot, library: bool, budget: int, profile: str, seeds: int, objectiv
             f"unknown --profile {profile!r}; choose one of {', '.join(motion.PROFILES)}"
         )
     prof = motion.PROFILES[profile]
-    if budget > prof.candidates:
+    candidates = motion.candidate_count(robot, prof)  # a small robot has fewer than the profile
+    if budget > candidates:
         raise ValueError(
-            f"--budget {budget} exceeds the {prof.candidates} candidate sensors of the "
-            f"{profile!r} profile; choose a budget from 1 to {prof.candidates}"
+            f"--budget {budget} exceeds the {candidates} candidate sensors of {robot.name} with "
+            f"the {profile!r} profile; choose a budget from 1 to {candidates}"
         )
     if library and robot.name == "gripper2d":
         raise ValueError("gripper2d has grasp datasets, not motion ones; place another robot")

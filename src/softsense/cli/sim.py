@@ -286,7 +286,8 @@ def cmd_simulate(args) -> int:
         "dt_s": model.dt,
         "simulated_s": steps * model.dt,
         "distance_travelled_m": float(x1[:, 0].mean() - x0[:, 0].mean()),
-        "max_displacement_m": float(np.linalg.norm(x1[free] - x0[free], axis=1).max()),
+        # At the last step only (a bending arm may be back near rest by then).
+        "final_max_displacement_m": float(np.linalg.norm(x1[free] - x0[free], axis=1).max()),
         "max_abs_green_strain": rec.max_abs_strain,
         "wall_time_s": rec.wall_time_s,
         "device": str(model.device),

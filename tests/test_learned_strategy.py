@@ -164,3 +164,33 @@ def test_importing_the_registry_does_not_import_torch():
     code = "import sys, softsense.placement.baselines; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def _every_method() -> list[str]:
+    from softsense.placement.baselines import LAZY_STRATEGIES, STRATEGIES
+
+    return sorted({*STRATEGIES, *LAZY_STRATEGIES})
+
+
+@pytest.mark.parametrize("name", _every_method())
+def test_every_method_is_one_call_on_in_memory_arrays(name, tmp_path):
+    """Issue 18's interface: ``make_strategy(name, **settings).fit(data, budget, seed) ->
+    Placement`` for every method, learned included, on the planted arrays (no store, no run
+    folder). Every placement holds exactly the budget's sorted candidates with their rest
+    positions; the two supervised methods (learned, ridge_greedy) find the planted sensors."""
+    data = planted()
+    budget = data.num_candidates if name == "full" else len(PLANTED)
+    settings = {"learned": SMALL, "manual": {"path": tmp_path / "manual.json"}}.get(name, {})
+    if name == "manual":  # what a person writes: the planted sensors, in any order
+        settings["path"].write_text(
+            '{"budget": 3, "indices": [11, 2, 7], "strategy": "manual"}', encoding="utf-8"
+        )
+    strategy = make_strategy(name, **settings)
+    p = strategy.fit(data, budget, seed=1)
+    assert isinstance(p, Placement) and strategy.placement_ is p
+    assert p.budget == budget and p.indices == sorted(set(p.indices)) and len(p.indices) == budget
+    assert p.strategy == name and p.robot == "planted"
+    np.testing.assert_allclose(p.rest_positions, data.rest_positions[p.indices], rtol=1e-6)
+    if name in ("learned", "ridge_greedy", "manual"):
+        assert p.indices == list(PLANTED)
+    assert sorted(os.listdir(tmp_path)) == (["manual.json"] if name == "manual" else [])

@@ -11,6 +11,12 @@ import pytest
 from softsense.bench.sim_bench import bench_scene
 from softsense.bench.taichi_peer.scene import prepare_scene
 from softsense.bench.taichi_peer.smoke import block_scene_2d, box_scene_3d
+from softsense.bench.taichi_peer.walker import (
+    controller,
+    controller_gradient,
+    initial_weights,
+    sine_basis,
+)
 
 
 def test_prepare_scene_converts_the_bench_scene_to_float32_and_kernel_constants():
@@ -63,10 +69,34 @@ def test_smoke_scenes_are_the_documented_blocks():
     assert s3["gravity"].tolist() == [0.0, np.float32(-9.8), 0.0]
 
 
+def test_walker_controller_gradient_matches_finite_differences():
+    """The chain rule through DiffTaichi's controller (NumPy) that ours' walker gradient uses."""
+    W, b = initial_weights(seed=3, scale=0.7)
+    b = b + 0.2
+    basis = sine_basis(50, 1e-3)
+    g_act = np.random.default_rng(4).standard_normal((50, 4))
+
+    def loss(W_, b_):
+        return float((controller(W_, b_, basis) * g_act).sum())
+
+    gW, gb = controller_gradient(controller(W, b, basis), g_act, basis)
+    eps = 1e-6
+    for i, j in [(0, 0), (1, 3), (3, 2)]:
+        d = np.zeros_like(W)
+        d[i, j] = eps
+        assert gW[i, j] == pytest.approx((loss(W + d, b) - loss(W - d, b)) / (2 * eps), rel=1e-6)
+    for i in range(4):
+        d = np.zeros_like(b)
+        d[i] = eps
+        assert gb[i] == pytest.approx((loss(W, b + d) - loss(W, b - d)) / (2 * eps), rel=1e-6)
+    assert basis[10, 1] == pytest.approx(np.sin(20 * 10e-3 + np.pi / 2))
+
+
 def test_importing_the_peer_does_not_import_taichi():
     code = (
         "import sys, softsense.bench.taichi_peer as t, softsense.bench.taichi_peer.smoke; "
-        "print('taichi' in sys.modules, callable(t.run_peer))"
+        "import softsense.bench.taichi_peer.difftaichi_style, softsense.bench.taichi_peer.pairs; "
+        "print('taichi' in sys.modules, callable(t.run_peer) and callable(t.walker_session))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout == "False True\n"

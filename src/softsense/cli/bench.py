@@ -25,24 +25,60 @@ def add_parsers(sub) -> None:
     t.set_defaults(func=cmd_bench_train)
     s = bsub.add_parser(
         "sim",
-        help="simulator particle-steps per second",
+        help="simulator particle-steps per second, and the ratio to a Taichi peer",
         description="Forward and forward+backward particle-steps per second of the MLS-MPM "
-        "simulator on a fixed scene (2D: 128^2 grid, 6,400 particles; 3D: 64^3 grid, "
-        "29,791 particles), with the Taichi peer side by side when installed "
-        "(pip install 'softsense[bench]'). Compilation is excluded from the timing.",
+        "simulator on a fixed scene, and its ratio to a Taichi peer when Taichi is installed "
+        "(pip install 'softsense[bench]'). Scenes: 'block' (default; 2D: 128^2 grid, 6,400 "
+        "particles; 3D: 64^3 grid, 29,791 particles; the peer is softsense's equations written "
+        "in Taichi) and 'walker' (DiffTaichi's walker: a 0.3 x 0.1 body on four 0.05 x 0.1 "
+        "legs, 2,976 particles, 128^2 grid, 1,023 steps, 2D only; the peer is written the way "
+        "DiffTaichi's diffmpm.py is, a state per step and ti.ad.Tape, at DiffTaichi's own "
+        "constants). Compilation is excluded from the timing. The ratio: after both are "
+        "compiled and warmed up, ours and the peer are timed alternately (ours, peer, ours, "
+        "peer, ...) for --pairs pairs of forward runs, then --pairs pairs of forward+backward "
+        "runs; the ratio ours/peer of each pair is reported, with the median and the range.",
     )
-    s.add_argument("--dim", type=int, choices=(2, 3), default=2)
-    s.add_argument("--steps", type=int_in(1, MAX_STEPS), default=200, help="forward steps timed")
     s.add_argument(
-        "--backward-steps", type=int_in(1, MAX_STEPS), default=100, help="steps differentiated"
+        "--scene",
+        choices=("block", "walker"),
+        default="block",
+        help="block (default) or walker (DiffTaichi's walker, 2D)",
+    )
+    s.add_argument("--dim", type=int, choices=(2, 3), default=2, help="block scene only")
+    s.add_argument(
+        "--steps",
+        type=int_in(1, MAX_STEPS),
+        default=None,
+        help="forward steps timed (default: block 200, walker 1023)",
     )
     s.add_argument(
-        "--repeats", type=int_in(1, 1000), default=5, help="timed repeats (best is kept)"
+        "--backward-steps",
+        type=int_in(1, MAX_STEPS),
+        default=None,
+        help="steps differentiated (default: block 100; walker: all of --steps, as DiffTaichi)",
+    )
+    s.add_argument(
+        "--repeats",
+        type=int_in(1, 1000),
+        default=5,
+        help="timed repeats of ours alone (best is kept)",
+    )
+    s.add_argument(
+        "--pairs",
+        type=int_in(1, 1000),
+        default=5,
+        help="alternating ours/peer pairs timed for each of forward and forward+backward "
+        "(default 5)",
     )
     s.add_argument("--no-peer", action="store_true", help="skip the Taichi peer")
     s.add_argument("--device", default=None)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_bench_sim)
+
+
+def _ratio_line(r: dict, kind: str) -> str:
+    lo, hi = r[f"{kind}_ratio_range"]
+    return f"{r[f'{kind}_ratio_vs_peer']:.2f}x (range {lo:.2f}-{hi:.2f} over {r['pairs']} pairs)"
 
 
 def cmd_bench_sim(args) -> int:
@@ -56,19 +92,24 @@ def cmd_bench_sim(args) -> int:
         repeats=args.repeats,
         peer=not args.no_peer,
         device=args.device,
+        scene=args.scene,
+        pairs=args.pairs,
     )
     ratio = ""
     if "forward_ratio_vs_peer" in r:
         ratio = (
-            f"ours / peer: forward {r['forward_ratio_vs_peer']:.2f}x, "
-            f"forward+backward {r.get('backward_ratio_vs_peer', float('nan')):.2f}x"
+            f"ours / peer (median of alternating pairs): forward {_ratio_line(r, 'forward')}, "
+            f"forward+backward {_ratio_line(r, 'backward')}"
         )
     if args.json:
         print(json.dumps(r, indent=2))
         if ratio:
             print(ratio, file=sys.stderr)
         return 0
-    print(f"{r['dim']}D, {r['particles']} particles, grid {r['grid']}, device {r['device']}")
+    print(
+        f"{r['scene']} {r['dim']}D, {r['particles']} particles, grid {r['grid']}, "
+        f"{r['steps']} steps, device {r['device']}"
+    )
     print(f"  forward            {r['forward_pps']:.3e} particle-steps/s")
     print(
         f"  forward+backward   {r['backward_pps']:.3e} (checkpoint every {r['checkpoint_every']})"
@@ -80,7 +121,7 @@ def cmd_bench_sim(args) -> int:
     if "peer_forward_pps" in r:
         print(
             f"  peer {r['peer']}: forward {r['peer_forward_pps']:.3e}, "
-            f"forward+backward {r['peer_backward_pps']:.3e}"
+            f"forward+backward {r['peer_backward_pps']:.3e} (medians over the pairs)"
         )
         print("  " + ratio)
     else:

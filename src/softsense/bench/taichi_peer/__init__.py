@@ -5,7 +5,9 @@ compares particle-steps per second. The equations are the ones specified in ``do
 (MLS-MPM, Hu et al. 2018, with the fixed-corotated material and the ChainQueen / DiffTaichi
 active fiber stress); this package is written from that specification and shares no code with
 the Warp simulator. Everything is float32 so that final positions agree with ``softsense.sim``
-to float32 round-off over a few steps.
+to float32 round-off over a few steps. A second peer, `difftaichi_style`, is DiffTaichi's walker
+written the way DiffTaichi's ``diffmpm.py`` is and run at DiffTaichi's own constants (the
+``walker`` scene of ``softsense bench sim``).
 
 Only material 0 (fixed-corotated) is implemented, with per-particle Young's modulus and Poisson
 ratio. A single scene is simulated per call (actuation has shape ``(steps, G)``).
@@ -20,7 +22,11 @@ Two layouts of the particle state are used:
 
 Modules, one job each: `runtime` (lazy import, fresh init, banner kept off stdout), `scene` (the
 scene dict checked and converted, NumPy only), `mpm` (Taichi fields and kernels), `timing`
-(best-of-N runs and `run_peer`), `smoke` (``python -m softsense.bench.taichi_peer``).
+(best-of-N runs and `run_peer`), `smoke` (``python -m softsense.bench.taichi_peer``),
+`walker` (DiffTaichi's walker scene, constants and controller, NumPy only),
+`difftaichi_style` (the walker peer written the way DiffTaichi's ``diffmpm.py`` is),
+`sessions` (a peer compiled once and run call by call: `block_session`, `walker_session`) and
+`pairs` (ours and the peer timed alternately: `interleave`; no Taichi).
 
 Taichi is imported lazily: importing this package never prints the Taichi banner or fails when
 Taichi is missing; `available` reports whether it can be used.
@@ -28,6 +34,7 @@ Taichi is missing; `available` reports whether it can be used.
 
 from .runtime import available
 from .runtime import fresh_taichi as _fresh_taichi  # noqa: F401 (the banner test calls it)
+from .sessions import PeerSession, block_session, walker_session
 from .timing import run_peer
 
-__all__ = ["available", "run_peer"]
+__all__ = ["PeerSession", "available", "block_session", "run_peer", "walker_session"]

@@ -2,6 +2,9 @@
 
 Taichi prints a banner on stdout when it is imported and initialised, which would corrupt
 ``softsense bench sim --json``; every import and init here goes through `stdout_to_stderr`.
+Taichi is imported with ``TI_ENABLE_PYBUF=0`` (unless set otherwise): where ``sys.stdout`` is
+not the process's own (pytest's capture, Jupyter, or the redirect here) Taichi would otherwise
+route its native output through Python and add that work to every kernel call of the peer.
 """
 
 import contextlib
@@ -19,7 +22,9 @@ def stdout_to_stderr() -> Iterator[None]:
     saved = os.dup(1)
     try:
         os.dup2(2, 1)
-        yield
+        # Python-level prints too, where sys.stdout is not file descriptor 1 (e.g. captured).
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
     finally:
         sys.stdout.flush()
         os.dup2(saved, 1)
@@ -28,6 +33,7 @@ def stdout_to_stderr() -> Iterator[None]:
 
 def available() -> bool:
     """Return True if ``import taichi`` works in this environment."""
+    os.environ.setdefault("TI_ENABLE_PYBUF", "0")
     try:
         with stdout_to_stderr():
             import taichi  # noqa: F401
@@ -42,6 +48,7 @@ def fresh_taichi() -> Any:
     Every `run_peer` call starts from a reset runtime, so scenes of different dimension or
     size can be run one after the other in the same process without stale fields or kernels.
     """
+    os.environ.setdefault("TI_ENABLE_PYBUF", "0")
     with stdout_to_stderr():
         import taichi as ti
 

@@ -9,6 +9,7 @@ import numpy as np
 from .mpm import sim_class
 from .runtime import fresh_taichi, sync
 from .scene import prepare_scene
+from .sessions import taped_advance
 
 
 def time_forward(sim: Any, steps: int, repeats: int) -> tuple[float, np.ndarray]:
@@ -36,20 +37,7 @@ def time_backward(sim: Any, steps: int, repeats: int) -> float:
     """
     import taichi as ti
 
-    @ti.ad.grad_replaced
-    def advance(s: int) -> None:
-        sim.substep(s, s + 1, s)
-
-    @ti.ad.grad_for(advance)
-    def advance_grad(s: int) -> None:
-        # The grid is shared between steps: recompute this step's grid, then run the adjoints.
-        sim.clear_grid()
-        sim.p2g(s, s + 1, s)
-        sim.grid_op()
-        sim.g2p.grad(s, s + 1)
-        sim.grid_op.grad()
-        sim.p2g.grad(s, s + 1, s)
-
+    advance = taped_advance(sim)
     best = math.inf
     for it in range(repeats + 1):  # iteration 0 is the untimed warm-up (compilation)
         sim.load_initial()

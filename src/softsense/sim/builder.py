@@ -24,6 +24,7 @@ from .model import (
     MAX_GRAVITY_NUMBER,
     NU_RANGE,
     Model,
+    check_clamp_nodes,
     check_range,
     max_stable_dt,
     wave_speed,
@@ -60,6 +61,9 @@ class ModelBuilder:
         friction: Coulomb coefficient of the ground, ``>= 0``; ``math.inf`` is sticky.
         actuation_strength: active stress (Pa) produced by an actuation value of 1, in
             `ACTUATION_STRENGTH_RANGE` ([0, 1e12] Pa).
+        clamp_nodes: which grid nodes clamped particles hold still: ``"touch"`` (default,
+            every node of their stencils) or ``"inside"`` (only the nodes of the clamp region
+            up to its face); see ``softsense.sim.model.CLAMP_NODES``.
 
     Every value is checked when given, and the particles and the derived step quantities in
     `finalize`: materials within `E_RANGE`, `NU_RANGE` and `DENSITY_RANGE`, the time step
@@ -80,6 +84,7 @@ class ModelBuilder:
         ground_height: float | None = None,
         friction: float = 0.5,
         actuation_strength: float = 2.0e4,
+        clamp_nodes: str = "touch",
     ) -> None:
         if dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim}")
@@ -110,6 +115,7 @@ class ModelBuilder:
         self.actuation_strength = check_range(
             "actuation_strength", actuation_strength, ACTUATION_STRENGTH_RANGE, "Pa"
         )
+        self.clamp_nodes = check_clamp_nodes(clamp_nodes)
         self._chunks: list[dict[str, np.ndarray]] = []
 
     @property
@@ -256,6 +262,7 @@ class ModelBuilder:
             scene=wp.array(scene, dtype=wp.int32, device=device),
             min_node_mass=float(1e-9 * p["mass"].min()),
             meta={"particles_per_scene": n},
+            clamp_nodes=self.clamp_nodes,
         )
         state = make_state(
             self.dim,

@@ -103,6 +103,10 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
     finite) and keep F; otherwise update F <- (I + dt C) F (clamped particles keep F), compute
     the Kirchhoff stress with the actuation of the particle's group and scatter mass and APIC
     momentum ``m v + A (o - fx) dx`` with ``A = -dt vol (4/dx^2) tau + m C`` to the 3^d nodes.
+    A clamped particle adds its weight ``w`` to ``grid_lock`` and keeps F (``clamp_inside`` 0,
+    clamp_nodes "touch"), or adds its mass weight ``w m`` and updates F like free material
+    (``clamp_inside`` 1, "inside": it stays put but deforms with the free nodes it touches,
+    so it still resists their motion).
     """
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
@@ -133,6 +137,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
         dx: scalar,
         dt: scalar,
         err_offset: int,
+        clamp_inside: int,
         F_out: wp.array(dtype=mat),
         grid_mv: wp.array(dtype=vec),
         grid_m: wp.array(dtype=scalar),
@@ -161,7 +166,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
         ident = wp.identity(n=dim, dtype=scalar)
         is_fixed = fixed[p] != 0
         Fn = F[p]
-        if not is_fixed:
+        if not is_fixed or clamp_inside != 0:
             Fn = (ident + dt * C[p]) * F[p]
         F_out[p] = Fn
         g = group[p]
@@ -170,6 +175,11 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
             act = actuation[scene[p], g] * act_strength
         tau = kirchhoff_stress(Fn, E[p], nu[p], material[p], act, fiber[p])
         m = mass[p]
+        # Clamp weight per node: the B-spline weight (clamp_nodes "touch", only its sign is
+        # used) or the clamped mass weight w m ("inside", compared with the node's mass).
+        lock_scale = scalar(1.0)
+        if clamp_inside != 0:
+            lock_scale = m
         affine = (-dt * vol[p] * scalar(4.0) * inv_dx * inv_dx) * tau + m * C[p]
         # Node value m v + A (o - fx) dx, written as q + i a0 + j a1 (+ k a2) so the node loop
         # costs d adds per node instead of a matrix-vector product.
@@ -187,7 +197,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
                     wp.atomic_add(grid_mv, idx, weight * val)
                     wp.atomic_add(grid_m, idx, weight * m)
                     if is_fixed:
-                        wp.atomic_add(grid_lock, idx, weight)
+                        wp.atomic_add(grid_lock, idx, weight * lock_scale)
                     val = val + a1
                 qi = qi + a0
         else:
@@ -206,7 +216,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
                         wp.atomic_add(grid_mv, idx, weight * val)
                         wp.atomic_add(grid_m, idx, weight * m)
                         if is_fixed:
-                            wp.atomic_add(grid_lock, idx, weight)
+                            wp.atomic_add(grid_lock, idx, weight * lock_scale)
                         val = val + a2
                     qj = qj + a1
                 qi = qi + a0
@@ -219,7 +229,12 @@ def grid_update_kernel(dim: int, scalar):
     """The grid update for ``dim`` and ``scalar``: momentum to velocity plus gravity on nodes
     with mass (clamped and empty nodes get zero), frictionless walls ``bound`` cells thick on
     every side but the floor, and a ground plane with Coulomb friction (``sticky``: nodes below
-    it stop)."""
+    it stop).
+
+    A node is clamped when ``lock > 0`` and ``lock >= lock_fraction * m``: ``lock_fraction``
+    0 holds every node a clamped particle touches (``clamp_nodes="touch"``); 0.25 with the
+    mass-weighted lock holds the nodes where clamped particles carry at least a quarter of the
+    mass (``"inside"``)."""
     vec = vec_type(dim, scalar)
 
     @wp.kernel(module="unique")
@@ -227,6 +242,7 @@ def grid_update_kernel(dim: int, scalar):
         grid_mv: wp.array(dtype=vec),
         grid_m: wp.array(dtype=scalar),
         grid_lock: wp.array(dtype=scalar),
+        lock_fraction: scalar,
         min_mass: scalar,
         res: int,
         dx: scalar,
@@ -240,8 +256,10 @@ def grid_update_kernel(dim: int, scalar):
     ):
         idx = wp.tid()
         m = grid_m[idx]
+        lock = grid_lock[idx]
+        held = lock > scalar(0.0) and lock >= lock_fraction * m
         v = vec()
-        if m > min_mass and grid_lock[idx] <= scalar(0.0):
+        if m > min_mass and not held:
             v = grid_mv[idx] / m + dt * gravity
             # Node coordinates only for nodes with mass (integer division is costly on CPU
             # and most nodes are empty). Frictionless walls: drop the velocity component
@@ -298,7 +316,9 @@ def grid_update_kernel(dim: int, scalar):
 def g2p_kernel(dim: int, scalar, polar_rotation):
     """The grid-to-particle kernel for ``dim`` and ``scalar``: APIC velocity and affine
     velocity C from the 3^d stencil nodes, then x <- x + dt v. A particle whose stencil is off
-    the grid keeps x (P2G reported it); a clamped one keeps x with v = 0, C = 0; a non-finite
+    the grid keeps x (P2G reported it); a clamped one keeps x with v = 0 and C = 0
+    (``clamp_inside`` 0) or C from the grid (``clamp_inside`` 1, so its F follows the free
+    nodes it touches); a non-finite
     x, v or C entry sets error slot 1 (one rule for 2D and 3D: the sum of the entries)."""
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
@@ -316,6 +336,7 @@ def g2p_kernel(dim: int, scalar, polar_rotation):
         dx: scalar,
         dt: scalar,
         err_offset: int,
+        clamp_inside: int,
         x_out: wp.array(dtype=vec),
         v_out: wp.array(dtype=vec),
         C_out: wp.array(dtype=mat),
@@ -399,6 +420,8 @@ def g2p_kernel(dim: int, scalar, polar_rotation):
             x_out[p] = x[p]
             v_out[p] = vec()
             C_out[p] = mat()
+            if clamp_inside != 0:
+                C_out[p] = new_C
             return
         xn = x[p] + dt * new_v
         # The one finiteness rule of G2P (2D and 3D): every entry of x, v and C is finite,

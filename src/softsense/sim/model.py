@@ -67,6 +67,18 @@ MAX_AMPLITUDE = 1.0
 #: at res 128 left the domain after 27 steps. Only very soft or heavy materials on coarse
 #: grids come near it (E = 5e4 Pa, 1000 kg/m^3 at res 128 gives 5e-5).
 MAX_GRAVITY_NUMBER = 0.1
+#: Which grid nodes clamped particles hold still, with the lock fraction of each rule (a node
+#: is held when its clamp weight is > 0 and >= fraction times its mass, see
+#: ``kernels_common.grid_update_kernel``). "touch" (the default): every node of a clamped
+#: particle's B-spline stencil, so the held region reaches a cell past the clamped particles'
+#: face (a face on a grid line) and a clamped beam behaves 0.7-1.0 cells shorter (see
+#: docs/physics.md). "inside": the nodes where clamped particles carry at least a quarter of
+#: the mass (with clamped material moving with the free nodes it touches): the nodes of the
+#: clamp region up to its face. A node on the face gets half its mass from the clamp, one half a
+#: cell beyond it 0.16, so 0.25 holds the first and frees the second with margin; 0.5 would sit
+#: on the face node's value, which then flickers as the beam bends (measured: a beam 0.9 cells
+#: longer).
+CLAMP_NODES = {"touch": 0.0, "inside": 0.25}
 
 
 def check_range(name: str, value: float, bounds: tuple[float, float], unit: str = "") -> float:
@@ -84,6 +96,13 @@ def check_range(name: str, value: float, bounds: tuple[float, float], unit: str 
             f"{name} = {value!r}{u} is out of range: allowed {lo:g} <= {name} <= {hi:g}{u}"
         )
     return x
+
+
+def check_clamp_nodes(value: str) -> str:
+    """``value`` if it is a clamp rule of `CLAMP_NODES`, else a one-line ``ValueError``."""
+    if not isinstance(value, str) or value not in CLAMP_NODES:
+        raise ValueError(f"clamp_nodes must be one of {sorted(CLAMP_NODES)}, got {value!r}")
+    return value
 
 
 def working_range(precision: str) -> tuple[float, float]:
@@ -118,6 +137,10 @@ class Model:
     half-way between nodes gives its outermost nodes weights ~eps^2 per axis, so in 3D a node can
     hold 1e-25 of a particle's mass; its velocity mv/m is harmless forward, but the adjoint
     (mv/m^2) overflows float32. The builder sets it to 1e-9 of the lightest particle's mass.
+
+    ``clamp_nodes``: which grid nodes the clamped particles hold still, ``"touch"`` (default:
+    every node of their stencils) or ``"inside"`` (only the nodes of the clamp region up to its
+    face); see `CLAMP_NODES`.
     """
 
     dim: int
@@ -144,6 +167,10 @@ class Model:
     scene: wp.array
     min_node_mass: float = 0.0
     meta: dict = field(default_factory=dict)
+    clamp_nodes: str = "touch"
+
+    def __post_init__(self) -> None:
+        check_clamp_nodes(self.clamp_nodes)
 
     @property
     def num_particles(self) -> int:
@@ -185,6 +212,11 @@ class Model:
         for name in names:
             arr = getattr(self, name)
             arr.requires_grad = True
+
+    @property
+    def lock_fraction(self) -> float:
+        """The fraction of a node's mass the clamped particles must carry to hold it."""
+        return CLAMP_NODES[self.clamp_nodes]
 
     def numpy_scalar(self) -> np.dtype:
         return numpy_dtype(self.scalar)

@@ -30,7 +30,8 @@ def kernels_for(model: Model):
 class Grid:
     """Scratch grid of one step, for all batched scenes: shape (S * res**dim,).
 
-    ``mv`` momentum (kg m/s), ``m`` mass (kg), ``lock`` clamp weight, ``v`` updated velocity (m/s).
+    ``mv`` momentum (kg m/s), ``m`` mass (kg), ``lock`` clamp weight (dimensionless, or kg for
+    ``clamp_nodes="inside"``), ``v`` updated velocity (m/s).
     ``err`` holds two int32 error keys (out of domain, non-finite); see `check_errors`.
     """
 
@@ -137,6 +138,7 @@ def step_launch_specs(
                 s(model.dx),
                 s(model.dt),
                 err_offset,
+                int(model.clamp_nodes == "inside"),
             ],
             [state_out.F, grid.mv, grid.m, grid.lock, grid.err],
         ),
@@ -147,6 +149,7 @@ def step_launch_specs(
                 grid.mv,
                 grid.m,
                 grid.lock,
+                s(model.lock_fraction),
                 s(model.min_node_mass),
                 model.res,
                 s(model.dx),
@@ -171,6 +174,7 @@ def step_launch_specs(
                 s(model.dx),
                 s(model.dt),
                 err_offset,
+                int(model.clamp_nodes == "inside"),
             ],
             [state_out.x, state_out.v, state_out.C, grid.err],
         ),

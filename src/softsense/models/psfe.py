@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 ESTIMATORS = ("paper", "straight_through", "concrete")
 
@@ -148,6 +149,94 @@ def mlp(sizes: list[int], final_activation: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def _linear_relu_pairs(seq: nn.Module) -> list[nn.Linear] | None:
+    """The Linear layers of ``seq`` when it is Linear, ReLU, Linear, ReLU, ... (every Linear
+    with a bias and followed by a ReLU, as `PSFE` builds it); None for any other module."""
+    mods = list(seq) if isinstance(seq, nn.Sequential) else []
+    pairs = list(zip(mods[0::2], mods[1::2]))
+    ok = len(mods) > 0 and len(mods) % 2 == 0
+    ok = ok and all(type(r) is nn.ReLU and not r.inplace for _, r in pairs)
+    ok = ok and all(type(lin) is nn.Linear and lin.bias is not None for lin, _ in pairs)
+    return [lin for lin, _ in pairs] if ok else None
+
+
+class _MaskedPointSum(torch.autograd.Function):
+    """``sum_n mask_n relu-MLP(points)[:, n]`` (B, F) with a hand-written backward.
+
+    ``apply(points (B, N, C), mask (N,), W_1, b_1, ..., W_L, b_L)``, every layer
+    ``a = relu(a W^T + b)``: the same numbers, and the same gradients w.r.t. every input, as
+    autograd through ``(point_mlp(points) * mask[:, None]).sum(1)`` -- up to float rounding --
+    in fewer passes over the (B N, F) activations (the ReLUs in place, the pooling and the
+    mask's gradient as matrix products, no (B, N, F) temporaries of the masked product), so
+    fewer large allocations, which on CPU cost page faults each step.
+
+    Candidates with ``mask_n == 0`` (the unselected ones of a hard sample) contribute nothing
+    to the output nor to any parameter's gradient: their rows run forward without saving
+    activations, only for the mask's gradient ``d total / d mask_n = f_n . grad`` (skipped
+    when the mask needs no gradient), and the backward through the MLP runs on the selected
+    rows alone. Differentiable once (no double backward).
+    """
+
+    @staticmethod
+    def forward(ctx, points: torch.Tensor, mask: torch.Tensor, *params: torch.Tensor):
+        B, N, C = points.shape
+        weights, biases = params[0::2], params[1::2]
+        on = mask != 0
+        k = int(on.sum())
+        sel = rest = None
+        if k == N:
+            x, m_sel = points.reshape(B * N, C), mask
+        else:
+            sel, rest = torch.nonzero(on).flatten(), torch.nonzero(~on).flatten()
+            x, m_sel = points[:, sel].reshape(B * k, C), mask[sel]
+        acts = [x]  # the input and each layer's output, (B k, width)
+        for w, b in zip(weights, biases):
+            acts.append(torch.addmm(b, acts[-1], w.t()).clamp_min_(0.0))
+        F = acts[-1].shape[1]
+        total = torch.matmul(m_sel, acts[-1].view(B, k, F))  # (B, F)
+        f_rest = None
+        if rest is not None and ctx.needs_input_grad[1]:
+            r = points[:, rest].reshape(B * (N - k), C)
+            for w, b in zip(weights, biases):
+                r = torch.addmm(b, r, w.t()).clamp_min_(0.0)
+            f_rest = r.view(B, N - k, F)
+        ctx.sizes = (B, N, C, k, F)
+        ctx.save_for_backward(m_sel, sel, rest, f_rest, *acts, *weights)
+        return total
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        B, N, C, k, F = ctx.sizes
+        m_sel, sel, rest, f_rest, *saved = ctx.saved_tensors
+        L = (len(saved) - 1) // 2
+        acts, weights = saved[: L + 1], saved[L + 1 :]
+        grad_points = grad_mask = None
+        grads: list[torch.Tensor | None] = [None] * (2 * L)
+        if ctx.needs_input_grad[1]:  # d total / d mask_n = sum_b f[b, n] . grad[b]
+            grad_mask = torch.einsum("bnf,bf->n", acts[-1].view(B, k, F), grad)
+            if sel is not None:
+                full = grad.new_zeros(N)
+                full[sel] = grad_mask
+                full[rest] = torch.einsum("bnf,bf->n", f_rest, grad)
+                grad_mask = full
+        if ctx.needs_input_grad[0] or any(ctx.needs_input_grad[2:]):
+            g = (grad.unsqueeze(1) * m_sel.view(1, k, 1)).view(B * k, F)  # d / d output
+            for i in range(L - 1, -1, -1):
+                # Through the ReLU in place (its output is > 0 where its input was), then
+                # the layer's weight (as (a^T g)^T: far faster when a is narrow), bias, input.
+                torch.ops.aten.threshold_backward.grad_input(g, acts[i + 1], 0.0, grad_input=g)
+                grads[2 * i] = acts[i].t().mm(g).t().contiguous()
+                grads[2 * i + 1] = g.sum(0)
+                if i > 0 or ctx.needs_input_grad[0]:
+                    g = g.mm(weights[i])
+            if ctx.needs_input_grad[0]:
+                grad_points = g.view(B, k, C)
+                if sel is not None:
+                    grad_points = g.new_zeros(B, N, C).index_copy_(1, sel, grad_points)
+        return (grad_points, grad_mask, *grads)
+
+
 class PSFE(nn.Module):
     """PointNet-style feature extractor over the candidate sensors.
 
@@ -190,14 +279,19 @@ class PSFE(nn.Module):
             if len(idx) == 0:
                 return points.new_zeros(points.shape[0], self.features)
             return self.deploy(points[:, idx])
-        f = self.point_mlp(points)  # (B, N, F)
-        weight = m.reshape(1, -1, 1)
+        layers = _linear_relu_pairs(self.point_mlp)
+        if layers is None or points.dim() != 3 or m.dim() != 1 or m.dtype != points.dtype:
+            f = self.point_mlp(points)  # (B, N, F): the general path, any point MLP
+            total = (f * m.reshape(1, -1, 1)).sum(dim=1)
+        else:
+            params = [t for lin in layers for t in (lin.weight, lin.bias)]
+            total = _MaskedPointSum.apply(points, m, *params)
         # Mean over the selected points only. A sampled mask can be empty when sum(theta) is
         # small (e^-6 of the draws at sum(theta) = 6): the denominator is floored at 1, not at
         # a tiny epsilon, so such a draw gives a zero feature with a bounded gradient -- with
         # 1e-6 the gradient w.r.t. the mask reached ~1e3 and froze the logits' Adam state.
         # A hard mask that is not empty sums to >= 1, so the floor never changes its mean.
-        return (f * weight).sum(dim=1) / weight.sum(dim=1).clamp_min(1.0)
+        return total / m.reshape(1, -1, 1).sum(dim=1).clamp_min(1.0)
 
     def deploy(self, sensor_points: torch.Tensor) -> torch.Tensor:
         """Global features from the selected sensors' data alone: ``sensor_points`` is

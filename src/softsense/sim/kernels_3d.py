@@ -5,7 +5,9 @@ in ``kernels_common.py`` (see ``docs/physics.md``). What is 3D-only and not a br
 kernels lives here: the polar rotation of the fixed-corotated model, a fixed number of Newton
 iterations ``R <- (R + R^-T) / 2`` rather than an SVD: the SVD's derivative is singular at
 repeated singular values, which is exactly the rest state (F = I), whereas the unrolled
-iteration is smooth and converges quadratically for the stretches soft robots see.
+iteration is smooth and converges quadratically for the stretches soft robots see. It is
+carried as ``R - I`` from the displacement gradient ``H = F - I``, so small rotations and
+strains keep their digits in float32.
 """
 
 import functools
@@ -26,10 +28,15 @@ def kernels_3d(scalar) -> SimpleNamespace:
     mat = mat_type(3, scalar)
 
     @wp.func
-    def polar_rotation(Fn: mat) -> mat:
-        R = Fn
+    def rotation_minus_identity(H: mat) -> mat:
+        """``R - I`` for the polar rotation R of ``F = I + H``: the Newton iteration
+        ``R <- (R + R^-T) / 2`` from R = F, written for ``Q = R - I`` as
+        ``Q <- (Q - (I + Q)^-T Q^T) / 2`` (the same iterates in exact arithmetic), so a small
+        rotation is not formed as the difference of two matrices close to I."""
+        ident = wp.identity(n=3, dtype=scalar)
+        Q = H
         for _ in range(POLAR_ITERATIONS):
-            R = scalar(0.5) * (R + wp.transpose(wp.inverse(R)))
-        return R
+            Q = scalar(0.5) * (Q - wp.inverse(wp.transpose(ident + Q)) * wp.transpose(Q))
+        return Q
 
-    return step_kernels(3, scalar, polar_rotation)
+    return step_kernels(3, scalar, rotation_minus_identity)

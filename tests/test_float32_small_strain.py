@@ -20,7 +20,8 @@ import warp as wp
 from scipy.optimize import least_squares
 
 from softsense.sensing import launch_sensor_readings, sensor_readings, sensor_readings_numpy
-from softsense.sim import ModelBuilder, make_state
+from softsense.sim import ModelBuilder, as_actuation, make_state
+from softsense.sim.adjoint import CheckpointedRollout
 from softsense.sim.solver import Grid, launch_step, rollout, zero_actuation
 from softsense.sim.state import Control, empty_state_like
 
@@ -138,3 +139,38 @@ def test_state_F_round_trip_and_the_sensors_refuse_it():
     np.testing.assert_allclose(out.numpy()[0, :2], [1.5, 1.5])  # 1/2 (F^T F - I) of F = 2 I
     with pytest.raises(ValueError, match="not both"):
         make_state(2, wp.float32, np.zeros((1, 2)), F=F, H=F)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("material", ["fixed_corotated", "neo_hookean"])
+def test_gradient_wrt_initial_F_matches_finite_differences(dim, material):
+    """dL/dF of the initial state (the adjoint of the stored H) against central differences,
+    float64, from a strained start: |J - 1| spans both sides of log1p's series switch (0.01)
+    and the rotations are finite, so every term formed from H is exercised."""
+    steps, eps = 12, 1e-6
+    b = ModelBuilder(dim=dim, res=16, dt=2e-4)
+    b.add_box(
+        [0.35, 0.3] + [0.35] * (dim - 2), [0.6, 0.5] + [0.6] * (dim - 2), group=0, material=material
+    )
+    model, state = b.finalize(precision="float64")
+    rng = np.random.default_rng(7 + dim)
+    n = model.num_particles
+    F0 = np.eye(dim) + 0.02 * rng.normal(size=(n, dim, dim))
+    jm1 = np.abs(np.linalg.det(F0) - 1)
+    assert (jm1 < 0.01).any() and (jm1 > 0.01).any()
+    x0 = state.x.numpy()
+    weights = rng.normal(size=(n, dim))
+    direction = rng.normal(size=(n, dim, dim))
+    act = as_actuation(model, 0.3 * np.ones((steps, 1)))
+
+    def loss(F: np.ndarray) -> tuple[float, CheckpointedRollout]:
+        roll = CheckpointedRollout(model)
+        out = roll.forward(make_state(dim, model.scalar, x0, F=F), act, observe=[steps])
+        return float(np.sum(out[steps].x.numpy() * weights)), roll
+
+    _, roll = loss(F0)
+    ad = float(np.sum(roll.backward({steps: {"x": weights}}).state0["F"] * direction))
+    fd = (loss(F0 + eps * direction)[0] - loss(F0 - eps * direction)[0]) / (2 * eps)
+    assert abs(fd) > 1e-6
+    print(f"{dim}D {material}: fd {fd:.8e} ad {ad:.8e} rel {abs(fd - ad) / abs(fd):.2e}")
+    assert abs(fd - ad) < 1e-5 * abs(fd)

@@ -6,8 +6,7 @@ kernels lives here: the polar rotation of the fixed-corotated model, a fixed num
 iterations ``R <- (R + R^-T) / 2`` rather than an SVD: the SVD's derivative is singular at
 repeated singular values, which is exactly the rest state (F = I), whereas the unrolled
 iteration is smooth and converges quadratically for the stretches soft robots see. It is
-carried as ``R - I`` from the displacement gradient ``H = F - I``, so small rotations and
-strains keep their digits in float32.
+returned as ``R - I``, from the displacement gradient ``H = F - I``.
 """
 
 import functools
@@ -29,14 +28,18 @@ def kernels_3d(scalar) -> SimpleNamespace:
 
     @wp.func
     def rotation_minus_identity(H: mat) -> mat:
-        """``R - I`` for the polar rotation R of ``F = I + H``: the Newton iteration
-        ``R <- (R + R^-T) / 2`` from R = F, written for ``Q = R - I`` as
-        ``Q <- (Q - (I + Q)^-T Q^T) / 2`` (the same iterates in exact arithmetic), so a small
-        rotation is not formed as the difference of two matrices close to I."""
+        """``R - I`` for the polar rotation R of ``F = I + H``, by the Newton iteration from R = F.
+
+        Formed as R - I at the end: its rounding is absolute (~eps), a stress noise that does
+        not accumulate (H does not come from it). Iterating on ``Q = R - I`` instead, as
+        ``Q <- (Q - (I + Q)^-T Q^T) / 2``, avoids even that but costs a matrix product per
+        iteration: measured +9 % CPU time per 3D step for no change in the small-strain tests
+        (tests/test_float32_small_strain.py: -0.007 % against -0.006 % in frequency).
+        """
         ident = wp.identity(n=3, dtype=scalar)
-        Q = H
+        R = ident + H
         for _ in range(POLAR_ITERATIONS):
-            Q = scalar(0.5) * (Q - wp.inverse(wp.transpose(ident + Q)) * wp.transpose(Q))
-        return Q
+            R = scalar(0.5) * (R + wp.transpose(wp.inverse(R)))
+        return R - ident
 
     return step_kernels(3, scalar, rotation_minus_identity)

@@ -119,13 +119,13 @@ def test_only_the_placed_sensors_reach_the_controller_and_blind_is_constant():
     ctrl = LatentController(8, model.num_groups).double()
     _, z, act = closed_loop_rollout(model, state, obs, ctrl, sensors, steps=80, interval=20)
     assert z.shape == (4, 8) and act.shape == (80, model.num_groups)
-    F = state.F.numpy()
-    F[11] += 0.05  # a particle that is not a sensor: the controller cannot see it
-    state.F.assign(F)
+    H = state.H.numpy()  # the stored F - I
+    H[11] += 0.05  # a particle that is not a sensor: the controller cannot see it
+    state.H.assign(H)
     _, z_other, _ = closed_loop_rollout(model, state, obs, ctrl, sensors, steps=20, interval=20)
     torch.testing.assert_close(z_other[0], z[0])
-    F[20] += 0.05  # a sensor
-    state.F.assign(F)
+    H[20] += 0.05  # a sensor
+    state.H.assign(H)
     _, z_sensor, _ = closed_loop_rollout(model, state, obs, ctrl, sensors, steps=20, interval=20)
     assert not torch.allclose(z_sensor[0], z[0])
     blind = LatentController(8, model.num_groups, blind=True).double()

@@ -182,7 +182,7 @@ def test_rest_state_is_stress_free_and_rotation_invariant(material):
     model, state = b.finalize(precision="float64")
     th = 0.7
     R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
-    state.F.assign(np.broadcast_to(R, (model.num_particles, 3, 3)))
+    state.set_F(np.broadcast_to(R, (model.num_particles, 3, 3)))
     final = rollout(model, state, steps=20)
     assert np.abs(final.v.numpy()).max() < 1e-9
 

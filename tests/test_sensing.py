@@ -158,8 +158,10 @@ def test_kernel_matches_numpy_formulas(dim, precision):
     operations in the chain, <= 4 d + 4 here), so the bound is scaled per entry by that sum.
     """
     st, F, C = _random_state(dim, precision, 257, seed=dim)
-    # The reference uses the values the kernel sees (rounded to the precision).
-    Fq, Cq = st.F.numpy().astype(np.float64), st.C.numpy().astype(np.float64)
+    # The reference uses the values the kernel sees (rounded to the precision): H = F - I, as
+    # the state stores it.
+    Fq = st.H.numpy().astype(np.float64) + np.eye(dim)
+    Cq = st.C.numpy().astype(np.float64)
     ref = _paper_formulas(Fq, Cq)
     absF = np.abs(Fq)
     abs_terms = np.concatenate(
@@ -175,9 +177,13 @@ def test_kernel_matches_numpy_formulas(dim, precision):
     got = sensor_readings(st).numpy()
     assert got.dtype == np.dtype(precision)
     assert np.all(np.abs(got - ref) <= tol)
-    npy = sensor_readings_numpy(st.F.numpy(), st.C.numpy())
+    npy = sensor_readings_numpy(None, st.C.numpy(), H=st.H.numpy())
     assert npy.dtype == np.dtype(precision) and npy.shape == (257, 2 * dim)
     assert np.all(np.abs(npy - ref) <= tol)
+    # From F = I + H (rounded once more to the precision) within the same bound.
+    npy_F = sensor_readings_numpy(st.F.numpy(), st.C.numpy())
+    assert npy_F.dtype == np.dtype(precision)
+    assert np.all(np.abs(npy_F - ref) <= tol)
     # The check has teeth: the rate with C instead of its symmetric part is far off.
     wrong = _paper_formulas(Fq, 2 * Cq)
     assert np.abs(got - wrong).max() > 1e3 * tol.max()
@@ -210,11 +216,11 @@ def test_indices_select_the_right_particles(dim):
     np.testing.assert_array_equal(out.numpy(), full[idx])
     # The low-level launch writes the same rows.
     out2 = wp.zeros((5, 2 * dim), dtype=wp.float64)
-    launch_sensor_readings(st.F, st.C, out2, idx_wp)
+    launch_sensor_readings(st.H, st.C, out2, idx_wp)
     np.testing.assert_array_equal(out2.numpy(), full[idx])
     # A recorded launch (for replay loops) runs only when launched.
     out3 = wp.zeros((5, 2 * dim), dtype=wp.float64)
-    cmd = launch_sensor_readings(st.F, st.C, out3, idx_wp, record_cmd=True)
+    cmd = launch_sensor_readings(st.H, st.C, out3, idx_wp, record_cmd=True)
     assert np.all(out3.numpy() == 0)
     cmd.launch()
     np.testing.assert_array_equal(out3.numpy(), full[idx])
@@ -285,7 +291,8 @@ def test_strain_rate_is_time_derivative_of_strain(dim):
 
 
 def test_gradient_matches_finite_differences(dim):
-    """d(sum(readings * W))/dF and /dC through a wp.Tape equal central differences.
+    """d(sum(readings * W))/dF and /dC through a wp.Tape equal central differences (the tape
+    gives the adjoint of the stored H = F - I, which is dL/dF).
 
     The readings are quadratic in F and linear in C, so central differences have no truncation
     error: only rounding, ~eps |L| / h = 1e-16 * 1e2 / 1e-4 ~ 1e-10; tolerance 1e-7.
@@ -297,16 +304,16 @@ def test_gradient_matches_finite_differences(dim):
     out = wp.zeros((3, 2 * dim), dtype=wp.float64, requires_grad=True)
     tape = wp.Tape()
     with tape:
-        launch_sensor_readings(st.F, st.C, out, idx)
+        launch_sensor_readings(st.H, st.C, out, idx)
     tape.backward(grads={out: wp.array(W, dtype=wp.float64)})
-    gF, gC = st.F.grad.numpy(), st.C.grad.numpy()
+    gF, gC = st.H.grad.numpy(), st.C.grad.numpy()
     assert sensor_readings(st).requires_grad  # allocated outputs can join a tape
     assert np.all(gF[0] == 0) and np.all(gC[0] == 0)  # particle 0 has no sensor
 
     def loss(Fv, Cv):
         s = make_state(dim, wp.float64, st.x.numpy(), F=Fv, C=Cv)
         o = wp.zeros((3, 2 * dim), dtype=wp.float64)
-        launch_sensor_readings(s.F, s.C, o, idx)
+        launch_sensor_readings(s.H, s.C, o, idx)
         return float(np.sum(o.numpy() * W))
 
     h = 1e-4
@@ -345,7 +352,7 @@ def test_readings_inside_taped_rollout_give_actuation_gradients():
         for t in range(steps):
             launch_step(model, states[t], Control(act[t]), states[t + 1], grids[t])
             if t + 1 in outs:
-                launch_sensor_readings(states[t + 1].F, states[t + 1].C, outs[t + 1], sensors_wp)
+                launch_sensor_readings(states[t + 1].H, states[t + 1].C, outs[t + 1], sensors_wp)
     tape.backward(grads={outs[t]: wp.array(weights[t], dtype=wp.float64) for t in observe})
     grad = act.grad.numpy()
 

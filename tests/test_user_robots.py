@@ -38,8 +38,8 @@ from .store_helpers import assert_stores_identical
 
 STARFISH = Path(__file__).resolve().parents[1] / "examples" / "robots" / "starfish.toml"
 SMOKE = PROFILES["smoke"]
-#: What a library robot's motion store has always recorded (before user robots existed).
-LIBRARY_SETTINGS = {"kind", "robot", "profile", "seed", "softsense", "generator"}
+#: What a library robot's motion store records (no robot fingerprint, no body; sim_state since issue 19).
+LIBRARY_SETTINGS = {"kind", "robot", "profile", "seed", "softsense", "generator", "sim_state"}
 LIBRARY_META = {
     "robot",
     "candidates",

@@ -204,8 +204,11 @@ def line_command(chunk: torch.Tensor) -> torch.Tensor:
 
 
 def _state_tensors(state) -> tuple[torch.Tensor, ...]:
-    """A Warp `State` as float64 tensors x, v (P, d) and C, F (P, d, d)."""
-    return tuple(torch.from_numpy(getattr(state, f).numpy()).double() for f in "xvCF")
+    """A Warp `State` as float64 tensors x, v (P, d) and C, F (P, d, d); F = I + H is formed in
+    float64, so a float32 state's small strains are kept (the torch bridge takes F0 - I back
+    in float64 too)."""
+    x, v, C, H = (torch.from_numpy(a.numpy()).double() for a in state.arrays())
+    return x, v, C, H + torch.eye(H.shape[-1], dtype=torch.float64)
 
 
 def _com_x(model, x: torch.Tensor) -> torch.Tensor:

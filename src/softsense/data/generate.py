@@ -99,6 +99,9 @@ def generate(
         "seed": seed,
         "softsense": __version__,
         "generator": "grasp closing trajectory v1",
+        # The simulator stores H = F - I since issue 19 (float32 keeps small strains): a store
+        # made before reads other numbers, so it is not resumed with this code.
+        "sim_state": "H = F - I",
     }
     store = DatasetStore.create_or_resume(
         out, kind, n, grasp.fields(prof), settings, grasp.dataset_meta(prof)
@@ -229,6 +232,9 @@ def _generate_motion(
         "seed": seed,
         "softsense": __version__,
         "generator": "sinusoid-basis backtracking Adam v2",
+        # The simulator stores H = F - I since issue 19 (float32 keeps small strains): a store
+        # made before reads other numbers, so it is not resumed with this code.
+        "sim_state": "H = F - I",
         # Only a chosen objective is recorded: the default stores stay as they were. The
         # workers read it from here (`motion.run_restart`).
         **({"objective": objective} if objective is not None else {}),

@@ -60,7 +60,7 @@ def record_readings(
     steps = int(actuation.shape[0])
     if every > steps:
         raise ValueError(f"every={every} exceeds the {steps} steps of the actuation (no frame)")
-    idx = as_index_array(candidates, state.F.shape[0], model.device)
+    idx = as_index_array(candidates, state.num_particles, model.device)
     frames = steps // every
     channels = num_channels(model.dim)
     out = np.empty((frames, idx.shape[0], channels), dtype=model.numpy_scalar())

@@ -1,7 +1,7 @@
 """Differentiable MLS-MPM simulator (2D and 3D) on NVIDIA Warp.
 
 The static `Model` (grid, dt, boundaries, per-particle materials) is separate from the dynamic
-`State` (x, v, C, F) and the per-step `Control` (actuation per scene and actuator group);
+`State` (x, v, C, H = F - I; `State.F` gives F) and the per-step `Control` (actuation per scene and actuator group);
 `step(model, state_in, control, state_out)` advances one step. Gradients flow through
 `CheckpointedRollout` (Warp tapes over recomputed segments) and the PyTorch bridge in
 `softsense.sim.torch_bridge`.

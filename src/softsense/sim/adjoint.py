@@ -14,6 +14,8 @@ the result against a plain `wp.Tape` over every step and against finite differen
 
 Gradients are produced with respect to the initial state (x, v, C, F), the per-step actuation
 sequence and any per-particle model parameter whose array has ``requires_grad`` (``E``, ``nu``).
+The state stores ``H = F - I`` (`softsense.sim.state`); since ``dL/dF = dL/dH``, the adjoints
+keyed ``"F"`` (given and returned) are those of the stored array.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ from .solver import (
 )
 from .state import Control, State, empty_state_like
 
+#: Names of the state's fields in `State.arrays` order for the adjoints; ``"F"`` is the stored
+#: ``H = F - I``, whose adjoint equals ``dL/dF``.
 FIELDS = ("x", "v", "C", "F")
 #: Per-particle model arrays that can carry gradients.
 PARAMS = ("E", "nu", "mass", "vol")
@@ -48,7 +52,7 @@ class Gradients:
     """Result of `CheckpointedRollout.backward`.
 
     ``state0``: adjoint of the initial state, NumPy arrays keyed ``x``, ``v`` (P, d) and
-    ``C``, ``F`` (P, d, d). ``actuation``: (T, S, G) NumPy array. ``params``: per-particle
+    ``C``, ``F`` (P, d, d; ``dL/dF``, which is ``dL/dH``). ``actuation``: (T, S, G) NumPy array. ``params``: per-particle
     parameter gradients (P,) keyed by name, for the model arrays with ``requires_grad``.
     """
 

@@ -3,7 +3,7 @@
 `kernels_2d(scalar)` gives the three kernels of one step for a scalar type (float32 or
 float64). They are written once for 2D and 3D in ``kernels_common.py``; what is 2D-only and not
 a branch of those kernels lives here: the closed-form polar rotation of the fixed-corotated
-model. The equations are written out in ``docs/physics.md``.
+model (as ``R - I``, from the displacement gradient ``H = F - I``). The equations are written out in ``docs/physics.md``.
 """
 
 import functools
@@ -21,14 +21,17 @@ def kernels_2d(scalar) -> SimpleNamespace:
     mat = mat_type(2, scalar)
 
     @wp.func
-    def polar_rotation(Fn: mat) -> mat:
-        """Closed-form polar rotation in 2D: R = [[c, -s], [s, c]] with (c, s) the unit vector
-        along (F00 + F11, F10 - F01); avoids atan2/cos/sin on the hot path."""
-        a = Fn[0, 0] + Fn[1, 1]
-        b = Fn[1, 0] - Fn[0, 1]
+    def rotation_minus_identity(H: mat) -> mat:
+        """``R - I`` for the closed-form polar rotation of ``F = I + H`` in 2D:
+        R = [[c, -s], [s, c]] with (c, s) the unit vector along (a, b) = (F00 + F11,
+        F10 - F01) = (2 + tr H, H10 - H01); avoids atan2/cos/sin on the hot path. ``c - 1`` is
+        written ``-b^2 / (r (a + r))`` (r = |(a, b)|), free of the cancellation of ``a / r - 1``
+        at small rotations."""
+        a = scalar(2.0) + H[0, 0] + H[1, 1]
+        b = H[1, 0] - H[0, 1]
         r = wp.sqrt(a * a + b * b)
-        c = a / r
+        cm1 = -b * b / (r * (a + r))
         s = b / r
-        return mat(c, -s, s, c)
+        return mat(cm1, -s, s, cm1)
 
-    return step_kernels(2, scalar, polar_rotation)
+    return step_kernels(2, scalar, rotation_minus_identity)

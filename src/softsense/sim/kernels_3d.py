@@ -5,7 +5,8 @@ in ``kernels_common.py`` (see ``docs/physics.md``). What is 3D-only and not a br
 kernels lives here: the polar rotation of the fixed-corotated model, a fixed number of Newton
 iterations ``R <- (R + R^-T) / 2`` rather than an SVD: the SVD's derivative is singular at
 repeated singular values, which is exactly the rest state (F = I), whereas the unrolled
-iteration is smooth and converges quadratically for the stretches soft robots see.
+iteration is smooth and converges quadratically for the stretches soft robots see. It is
+returned as ``R - I``, from the displacement gradient ``H = F - I``.
 """
 
 import functools
@@ -26,10 +27,19 @@ def kernels_3d(scalar) -> SimpleNamespace:
     mat = mat_type(3, scalar)
 
     @wp.func
-    def polar_rotation(Fn: mat) -> mat:
-        R = Fn
+    def rotation_minus_identity(H: mat) -> mat:
+        """``R - I`` for the polar rotation R of ``F = I + H``, by the Newton iteration from R = F.
+
+        Formed as R - I at the end: its rounding is absolute (~eps), a stress noise that does
+        not accumulate (H does not come from it). Iterating on ``Q = R - I`` instead, as
+        ``Q <- (Q - (I + Q)^-T Q^T) / 2``, avoids even that but costs a matrix product per
+        iteration: measured +9 % CPU time per 3D step for no change in the small-strain tests
+        (tests/test_float32_small_strain.py: -0.007 % against -0.006 % in frequency).
+        """
+        ident = wp.identity(n=3, dtype=scalar)
+        R = ident + H
         for _ in range(POLAR_ITERATIONS):
             R = scalar(0.5) * (R + wp.transpose(wp.inverse(R)))
-        return R
+        return R - ident
 
-    return step_kernels(3, scalar, polar_rotation)
+    return step_kernels(3, scalar, rotation_minus_identity)

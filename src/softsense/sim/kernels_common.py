@@ -1,9 +1,10 @@
 """The MLS-MPM step kernels of 2D and 3D, written once (APIC transfer, quadratic B-splines).
 
-`common_funcs(dim, scalar, polar_rotation)` builds the Warp functions for one dimension and
-precision (stress model, stencil weights, range and finiteness checks); the dimension-specific
-polar rotation (closed form in 2D, Newton iterations in 3D, see ``kernels_2d.py`` and
-``kernels_3d.py``) is passed in. `p2g_kernel`, `grid_update_kernel` and `g2p_kernel` build the
+`common_funcs(dim, scalar, rotation_minus_identity)` builds the Warp functions for one
+dimension and precision (stress model, stencil weights, range and finiteness checks); the
+dimension-specific polar rotation, as ``R - I`` (closed form in 2D, Newton iterations in 3D, see
+``kernels_2d.py`` and ``kernels_3d.py``), is passed in. The deformation gradient is carried as
+``H = F - I`` (see `softsense.sim.state`). `p2g_kernel`, `grid_update_kernel` and `g2p_kernel` build the
 kernels; where 2D and 3D differ (the stencil base index, the 3^d-node loops, the walls and the
 tangential friction) the branch is chosen at code-generation time with ``wp.static`` (the dead
 branch is not compiled), so the loops stay inline in the kernel. The equations are written out
@@ -26,32 +27,67 @@ NO_ERROR = 2**31 - 1
 
 
 @functools.cache
-def common_funcs(dim: int, scalar, polar_rotation) -> SimpleNamespace:
-    """Stress model, B-spline weights, stencil range and finiteness checks for ``dim``."""
+def common_funcs(dim: int, scalar, rotation_minus_identity) -> SimpleNamespace:
+    """Stress model, B-spline weights, stencil range and finiteness checks for ``dim``;
+    ``rotation_minus_identity(H)`` is ``R - I`` for the polar rotation R of ``I + H``."""
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
 
     @wp.func
-    def kirchhoff_stress(
-        Fn: mat, E: scalar, nu: scalar, material: int, act: scalar, fiber: vec
-    ) -> mat:
-        """Elastic plus active Kirchhoff stress tau = P F^T (Pa) of a deformation gradient.
+    def det_minus_one(H: mat) -> scalar:
+        """``J - 1 = det(I + H) - 1`` from the displacement gradient H, without the cancellation
+        of ``det F - 1``: tr H + det H in 2D, tr H + (tr(H)^2 - tr(H H)) / 2 + det H in 3D."""
+        t = wp.trace(H)
+        if wp.static(dim == 2):
+            return t + wp.determinant(H)
+        else:
+            return t + scalar(0.5) * (t * t - wp.trace(H * H)) + wp.determinant(H)
 
-        material 0: fixed-corotated, 1: neo-Hookean; ``act`` (Pa) contracts along F f.
+    @wp.func
+    def log1p(j: scalar) -> scalar:
+        """``log(1 + j)``: its Taylor series to j^9 for |j| < 0.01 (truncation below 1e-19
+        relative), so that a small volume change keeps its digits; ``log(1 + j)`` past it."""
+        if wp.abs(j) < scalar(0.01):
+            s = scalar(1.0) / scalar(9.0)
+            s = scalar(1.0) / scalar(8.0) - j * s
+            s = scalar(1.0) / scalar(7.0) - j * s
+            s = scalar(1.0) / scalar(6.0) - j * s
+            s = scalar(1.0) / scalar(5.0) - j * s
+            s = scalar(1.0) / scalar(4.0) - j * s
+            s = scalar(1.0) / scalar(3.0) - j * s
+            s = scalar(0.5) - j * s
+            s = scalar(1.0) - j * s
+            return j * s
+        return wp.log(scalar(1.0) + j)
+
+    @wp.func
+    def kirchhoff_stress(
+        H: mat, E: scalar, nu: scalar, material: int, act: scalar, fiber: vec
+    ) -> mat:
+        """Elastic plus active Kirchhoff stress tau = P F^T (Pa) of the deformation gradient
+        ``F = I + H``, from the displacement gradient ``H``.
+
+        material 0: fixed-corotated, 1: neo-Hookean; ``act`` (Pa) contracts along F f. The
+        terms that vanish at rest are formed from H so a small strain is not lost to rounding
+        against the identity: F - R = H - (R - I), J - 1 = `det_minus_one`, F F^T - I =
+        H + H^T + H H^T and log J = `log1p` (J - 1).
         """
         mu = E / (scalar(2.0) * (scalar(1.0) + nu))
         la = E * nu / ((scalar(1.0) + nu) * (scalar(1.0) - scalar(2.0) * nu))
-        J = wp.determinant(Fn)
         ident = wp.identity(n=dim, dtype=scalar)
+        Fn = ident + H
+        Jm1 = det_minus_one(H)
         tau = mat()
         if material == 0:
-            R = polar_rotation(Fn)
+            Q = rotation_minus_identity(H)
             tau = (
-                scalar(2.0) * mu * (Fn - R) * wp.transpose(Fn) + la * (J - scalar(1.0)) * J * ident
+                scalar(2.0) * mu * (H - Q) * wp.transpose(Fn)
+                + la * Jm1 * (scalar(1.0) + Jm1) * ident
             )
         else:
-            tau = mu * (Fn * wp.transpose(Fn) - ident) + la * wp.log(J) * ident
-        f = Fn * fiber
+            Ht = wp.transpose(H)
+            tau = mu * (H + Ht + H * Ht) + la * log1p(Jm1) * ident
+        f = fiber + H * fiber
         return tau + act * wp.outer(f, f)
 
     @wp.func
@@ -96,12 +132,13 @@ def common_funcs(dim: int, scalar, polar_rotation) -> SimpleNamespace:
 
 
 @functools.cache
-def p2g_kernel(dim: int, scalar, polar_rotation):
+def p2g_kernel(dim: int, scalar, rotation_minus_identity):
     """The particle-to-grid kernel for ``dim`` (2 or 3) and ``scalar``.
 
     Per particle: flag a stencil off the grid (error slot 0, or 1 when the position is not
-    finite) and keep F; otherwise update F <- (I + dt C) F (clamped particles keep F), compute
-    the Kirchhoff stress with the actuation of the particle's group and scatter mass and APIC
+    finite) and keep F; otherwise update F <- (I + dt C) F (clamped particles keep F), carried
+    as H = F - I: H <- H + dt C (I + H), so a small increment is not rounded away against I;
+    compute the Kirchhoff stress with the actuation of the particle's group and scatter mass and APIC
     momentum ``m v + A (o - fx) dx`` with ``A = -dt vol (4/dx^2) tau + m C`` to the 3^d nodes.
     A clamped particle adds its weight ``w`` to ``grid_lock`` and keeps F (``clamp_inside`` 0,
     clamp_nodes "touch"), or adds its mass weight ``w m`` and updates F like free material
@@ -110,7 +147,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
     """
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
-    common = common_funcs(dim, scalar, polar_rotation)
+    common = common_funcs(dim, scalar, rotation_minus_identity)
     kirchhoff_stress = common.kirchhoff_stress
     stencil_weights = common.stencil_weights
     stencil_on_grid = common.stencil_on_grid
@@ -121,7 +158,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
         x: wp.array(dtype=vec),
         v: wp.array(dtype=vec),
         C: wp.array(dtype=mat),
-        F: wp.array(dtype=mat),
+        H: wp.array(dtype=mat),
         mass: wp.array(dtype=scalar),
         vol: wp.array(dtype=scalar),
         E: wp.array(dtype=scalar),
@@ -138,7 +175,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
         dt: scalar,
         err_offset: int,
         clamp_inside: int,
-        F_out: wp.array(dtype=mat),
+        H_out: wp.array(dtype=mat),
         grid_mv: wp.array(dtype=vec),
         grid_m: wp.array(dtype=scalar),
         grid_lock: wp.array(dtype=scalar),
@@ -152,7 +189,7 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
                 wp.atomic_min(err, 0, err_offset + p)
             else:
                 wp.atomic_min(err, 1, err_offset + p)
-            F_out[p] = F[p]
+            H_out[p] = H[p]
             return
         bx = int(xp[0] - scalar(0.5))
         by = int(xp[1] - scalar(0.5))
@@ -165,15 +202,15 @@ def p2g_kernel(dim: int, scalar, polar_rotation):
 
         ident = wp.identity(n=dim, dtype=scalar)
         is_fixed = fixed[p] != 0
-        Fn = F[p]
+        Hn = H[p]
         if not is_fixed or clamp_inside != 0:
-            Fn = (ident + dt * C[p]) * F[p]
-        F_out[p] = Fn
+            Hn = H[p] + dt * (C[p] * (ident + H[p]))
+        H_out[p] = Hn
         g = group[p]
         act = scalar(0.0)
         if g >= 0:
             act = actuation[scene[p], g] * act_strength
-        tau = kirchhoff_stress(Fn, E[p], nu[p], material[p], act, fiber[p])
+        tau = kirchhoff_stress(Hn, E[p], nu[p], material[p], act, fiber[p])
         m = mass[p]
         # Clamp weight per node: the B-spline weight (clamp_nodes "touch", only its sign is
         # used) or the clamped mass weight w m ("inside", compared with the node's mass).
@@ -313,7 +350,7 @@ def grid_update_kernel(dim: int, scalar):
 
 
 @functools.cache
-def g2p_kernel(dim: int, scalar, polar_rotation):
+def g2p_kernel(dim: int, scalar, rotation_minus_identity):
     """The grid-to-particle kernel for ``dim`` and ``scalar``: APIC velocity and affine
     velocity C from the 3^d stencil nodes, then x <- x + dt v. A particle whose stencil is off
     the grid keeps x (P2G reported it); a clamped one keeps x with v = 0 and C = 0
@@ -322,7 +359,7 @@ def g2p_kernel(dim: int, scalar, polar_rotation):
     x, v or C entry sets error slot 1 (one rule for 2D and 3D: the sum of the entries)."""
     vec = vec_type(dim, scalar)
     mat = mat_type(dim, scalar)
-    common = common_funcs(dim, scalar, polar_rotation)
+    common = common_funcs(dim, scalar, rotation_minus_identity)
     stencil_weights = common.stencil_weights
     stencil_on_grid = common.stencil_on_grid
 
@@ -444,13 +481,14 @@ def g2p_kernel(dim: int, scalar, polar_rotation):
     return g2p
 
 
-def step_kernels(dim: int, scalar, polar_rotation) -> SimpleNamespace:
+def step_kernels(dim: int, scalar, rotation_minus_identity) -> SimpleNamespace:
     """The three kernels of one step (``p2g``, ``grid_update``, ``g2p``) and the ``vec`` and
-    ``mat`` types for ``dim`` and ``scalar``, with the dimension's polar rotation."""
+    ``mat`` types for ``dim`` and ``scalar``, with the dimension's polar rotation (as
+    ``R - I`` of ``I + H``)."""
     return SimpleNamespace(
-        p2g=p2g_kernel(dim, scalar, polar_rotation),
+        p2g=p2g_kernel(dim, scalar, rotation_minus_identity),
         grid_update=grid_update_kernel(dim, scalar),
-        g2p=g2p_kernel(dim, scalar, polar_rotation),
+        g2p=g2p_kernel(dim, scalar, rotation_minus_identity),
         vec=vec_type(dim, scalar),
         mat=mat_type(dim, scalar),
     )

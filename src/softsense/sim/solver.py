@@ -122,7 +122,7 @@ def step_launch_specs(
                 state_in.x,
                 state_in.v,
                 state_in.C,
-                state_in.F,
+                state_in.H,
                 model.mass,
                 model.vol,
                 model.E,
@@ -140,7 +140,7 @@ def step_launch_specs(
                 err_offset,
                 int(model.clamp_nodes == "inside"),
             ],
-            [state_out.F, grid.mv, grid.m, grid.lock, grid.err],
+            [state_out.H, grid.mv, grid.m, grid.lock, grid.err],
         ),
         LaunchSpec(
             k.grid_update,

@@ -11,6 +11,11 @@ interval recomputes its own steps in the backward pass.
 Tensors cross to Warp and back without copies (``wp.from_torch`` / ``wp.to_torch``) when they
 have the model's precision and device; otherwise torch converts them once. Nothing goes through
 NumPy, so a CUDA rollout keeps its data on the GPU.
+
+The simulator stores ``H = F - I`` (`softsense.sim.state`); the bridge takes and returns ``F``:
+``F0 - I`` and ``I + H`` are formed on the torch side in the wider of the tensors' and the
+model's precision, so float64 tensors carry a float32 rollout's small strains exactly. The
+adjoint of ``F`` is that of ``H`` (the identity is a constant).
 """
 
 from __future__ import annotations
@@ -43,6 +48,13 @@ def _to_warp(t: torch.Tensor, model: Model, dtype, requires_grad: bool = False) 
     return wp.from_torch(view, dtype=dtype, requires_grad=requires_grad)
 
 
+def _wide_dtype(model: Model, dtype: torch.dtype) -> torch.dtype:
+    """float64 when the model or ``dtype`` is float64, else float32: where F = I + H is formed."""
+    if model.precision == "float64" or dtype == torch.float64:
+        return torch.float64
+    return torch.float32
+
+
 def _to_torch(a: wp.array, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
     """A Warp array as a tensor on ``device`` of ``dtype`` (``wp.to_torch``, then a cast or
     transfer only where they differ)."""
@@ -57,8 +69,11 @@ class _Rollout(torch.autograd.Function):
                 model, E=_to_warp(E, model, model.scalar, requires_grad=True)
             )
         vec, mat = vec_type(model.dim, model.scalar), mat_type(model.dim, model.scalar)
+        wide = _wide_dtype(model, F0.dtype)
+        eye = torch.eye(model.dim, dtype=wide, device=F0.device)
+        H0 = F0.to(wide) - eye
         state0 = State(
-            *(_to_warp(t, model, ty) for t, ty in zip((x0, v0, C0, F0), (vec, vec, mat, mat)))
+            *(_to_warp(t, model, ty) for t, ty in zip((x0, v0, C0, H0), (vec, vec, mat, mat)))
         )
         act = _to_warp(actuation, model, model.scalar, requires_grad=True)
         roll = engine if E is None else CheckpointedRollout(model, engine.checkpoint_every)
@@ -68,12 +83,13 @@ class _Rollout(torch.autograd.Function):
         ctx.has_E = E is not None
         ctx.device, ctx.dtype = x0.device, x0.dtype
         ctx.types = (vec, vec, mat, mat)
-        return tuple(
-            torch.stack([wp.to_torch(getattr(obs[t], f), requires_grad=False) for t in observe]).to(
-                x0.device, x0.dtype
-            )
-            for f in FIELDS
-        )
+        out = [
+            torch.stack([wp.to_torch(a, requires_grad=False) for a in arrays])
+            for arrays in zip(*(obs[t].arrays() for t in observe))
+        ]
+        wide = _wide_dtype(model, x0.dtype)
+        out[3] = out[3].to(x0.device, wide) + torch.eye(model.dim, dtype=wide, device=x0.device)
+        return tuple(t.to(x0.device, x0.dtype) for t in out)
 
     @staticmethod
     def backward(ctx, *grad_outputs):

@@ -35,7 +35,7 @@ class Recording:
 def max_abs_green_strain(state: State) -> float:
     """max |diag(1/2 (F^T F - I))| over particles and axes: the strain channels the sensors
     read (see `softsense.sensing.strain`)."""
-    readings = sensor_readings_numpy(state.F.numpy(), state.C.numpy())
+    readings = sensor_readings_numpy(None, state.C.numpy(), H=state.H.numpy())
     d = readings.shape[1] // 2  # strain channels first, then rates
     return float(np.abs(readings[:, :d]).max())
 
@@ -127,7 +127,7 @@ def color_by(field: str, group: np.ndarray, dim: int, vmax: float | None = None)
         top = vmax if vmax is not None else (0.3 if field.startswith("strain") else 5.0)
 
         def paint(s: State) -> np.ndarray:
-            values = sensor_readings_numpy(s.F.numpy(), s.C.numpy())[:, k]
+            values = sensor_readings_numpy(None, s.C.numpy(), H=s.H.numpy())[:, k]
             return field_colors(values, -top, top)
 
         return paint

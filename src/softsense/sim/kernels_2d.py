@@ -26,11 +26,15 @@ def kernels_2d(scalar) -> SimpleNamespace:
         R = [[c, -s], [s, c]] with (c, s) the unit vector along (a, b) = (F00 + F11,
         F10 - F01) = (2 + tr H, H10 - H01); avoids atan2/cos/sin on the hot path. ``c - 1`` is
         written ``-b^2 / (r (a + r))`` (r = |(a, b)|), free of the cancellation of ``a / r - 1``
-        at small rotations."""
+        at small rotations (and a / r - 1 where a <= 0, where that form divides by ~0)."""
         a = scalar(2.0) + H[0, 0] + H[1, 1]
         b = H[1, 0] - H[0, 1]
         r = wp.sqrt(a * a + b * b)
-        cm1 = -b * b / (r * (a + r))
+        # a + r cancels when a < 0 (a rotation past 90 degrees, an inverted particle): there
+        # a / r - 1 has no cancellation, and -b^2 / (r (a + r)) would divide by ~0.
+        cm1 = a / r - scalar(1.0)
+        if a > scalar(0.0):
+            cm1 = -b * b / (r * (a + r))
         s = b / r
         return mat(cm1, -s, s, cm1)
 

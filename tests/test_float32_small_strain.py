@@ -174,3 +174,30 @@ def test_gradient_wrt_initial_F_matches_finite_differences(dim, material):
     assert abs(fd) > 1e-6
     print(f"{dim}D {material}: fd {fd:.8e} ad {ad:.8e} rel {abs(fd - ad) / abs(fd):.2e}")
     assert abs(fd - ad) < 1e-5 * abs(fd)
+
+
+@pytest.mark.parametrize("degrees", [90.0, 135.0, 179.9, 180.0])
+def test_a_rigid_rotation_past_90_degrees_is_stress_free_in_2d(degrees):
+    """F = R(theta), a pure rotation, has zero fixed-corotated stress at any angle. The 2D
+    ``R - I`` once used ``-b^2 / (r (a + r))`` everywhere, which divides by ~0 as theta nears
+    180 degrees (a = 2 cos theta -> -r): a free tip turned over blew up (arm2d, gripper2d).
+    One step of the rotated beam: finite, and every particle far from the clamp moves as the
+    others do (gravity only: the stress, and so the elastic force, is zero up to rounding)."""
+    model, state = _beam(2, "float32")
+    t = math.radians(degrees)
+    R = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+    n = model.num_particles
+    st = make_state(2, model.scalar, state.x.numpy(), F=np.broadcast_to(R, (n, 2, 2)).copy())
+    out = empty_state_like(st)
+    grid = Grid.allocate(model)
+    grid.clear()
+    launch_step(model, st, Control(zero_actuation(model)), out, grid)
+    free = model.fixed.numpy() == 0
+    v = out.v.numpy()[free].astype(np.float64)
+    assert np.all(np.isfinite(v)) and np.all(np.isfinite(out.H.numpy()))
+    # Away from the clamp (its held nodes stop the particles next to it), only gravity acts.
+    far = out.x.numpy()[free][:, 0] > 0.5
+    # Rounding R(theta) to float32 leaves a strain of ~1e-7 (~10 Pa at E = 1e8 Pa: ~1e-5 m/s
+    # in one step); a wrong R - I of order 1 would give ~1e8 Pa, m/s and more.
+    g = v[far] - v[far].mean(axis=0)
+    assert np.abs(g).max() < 1e-4

@@ -21,6 +21,8 @@ from softsense.sim.model import check_clamp_nodes
 from softsense.sim.solver import Grid, launch_step, rollout, zero_actuation
 from softsense.sim.state import Control, empty_state_like
 
+from .beam_helpers import cantilever
+
 RES = 48  # dx = 1/48 m
 SPAN, THICK, FACE = 20, 4, 8  # cells: beam span and thickness, clamp face on grid line 8
 E, NU, RHO, G = 1e7, 0.3, 1000.0, 9.8  # Pa, -, kg/m^3, m/s^2 (tip sag ~ 0.3 cell: linear)
@@ -33,18 +35,8 @@ def _beam(
     res: int = RES,
     span: int = SPAN,
 ):
-    """A cantilever along x: a clamped block 3 cells long, then the free beam from the face."""
-    kw = {} if clamp_nodes is None else {"clamp_nodes": clamp_nodes}
-    b = ModelBuilder(dim=dim, res=res, **kw)
-    dx = 1.0 / res
-    y0 = res // 2 - THICK // 2
-    z = [(res // 2 - 2) * dx, (res // 2 + 2) * dx]
-    lo = [(FACE - 3) * dx, y0 * dx] + z[:1] * (dim - 2)
-    hi = [FACE * dx, (y0 + THICK) * dx] + z[1:] * (dim - 2)
-    b.add_box(lo, hi, E=E, nu=NU, density=RHO, fixed=True)
-    lo[0], hi[0] = FACE * dx, (FACE + span) * dx
-    b.add_box(lo, hi, E=E, nu=NU, density=RHO)
-    return b.finalize(precision=precision, device="cpu")
+    """The test cantilever (`beam_helpers.cantilever`), clamp face on grid line FACE."""
+    return cantilever(dim, res, span, THICK, FACE, E, NU, RHO, precision, clamp_nodes)
 
 
 def _timoshenko_tip(span_cells: float) -> float:

@@ -25,24 +25,17 @@ from softsense.sim.adjoint import CheckpointedRollout
 from softsense.sim.solver import Grid, launch_step, rollout, zero_actuation
 from softsense.sim.state import Control, empty_state_like
 
+from .beam_helpers import cantilever
+
 NU, RHO = 0.3, 1000.0
 # dim: (grid res, span, thickness, clamp face in cells, Young's modulus in Pa)
 BEAMS = {2: (48, 20, 4, 8, 1e8), 3: (24, 10, 4, 6, 3e8)}
 
 
 def _beam(dim: int, precision: str):
-    """A cantilever along x: a clamped block 3 cells long, then the free beam from the face."""
+    """The test cantilever of ``dim`` (`beam_helpers.cantilever`, sizes from BEAMS)."""
     res, span, thick, face, E = BEAMS[dim]
-    b = ModelBuilder(dim=dim, res=res)
-    dx = 1.0 / res
-    y0 = res // 2 - thick // 2
-    z = [(res // 2 - 2) * dx, (res // 2 + 2) * dx]
-    lo = [(face - 3) * dx, y0 * dx] + z[:1] * (dim - 2)
-    hi = [face * dx, (y0 + thick) * dx] + z[1:] * (dim - 2)
-    b.add_box(lo, hi, E=E, nu=NU, density=RHO, fixed=True)
-    lo[0], hi[0] = face * dx, (face + span) * dx
-    b.add_box(lo, hi, E=E, nu=NU, density=RHO)
-    return b.finalize(precision=precision, device="cpu")
+    return cantilever(dim, res, span, thick, face, E, NU, RHO, precision)
 
 
 def _first_mode(dim: int, precision: str, periods: float = 3.0) -> tuple[float, ...]:

@@ -3,9 +3,30 @@
 from __future__ import annotations
 
 import argparse
+import textwrap
 from pathlib import Path
 
 from .args import MAX_SECONDS, NONNEG, POSITIVE, WORKERS, check_out_dir, float_in, int_in
+
+
+def _scenario_names(text: str) -> list[str]:
+    """``--scenarios`` as a list of names (``["all"]`` for all); an argparse error (one line,
+    exit 2) names an unknown one."""
+    from ..experiments.control_scenarios import parse_names
+
+    try:
+        return parse_names(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _scenario_list() -> str:
+    """The epilog of ``softsense control --help``: the suite, one scenario a line."""
+    from ..experiments.control_scenarios import SCENARIOS
+
+    width = max(len(n) for n in SCENARIOS)
+    lines = [f"  {n:<{width}}  {s.description}" for n, s in SCENARIOS.items()]
+    return "scenarios (--scenarios, see docs/control.md):\n" + "\n".join(lines)
 
 
 def add_parsers(sub) -> None:
@@ -13,12 +34,20 @@ def add_parsers(sub) -> None:
     p = sub.add_parser(
         "control",
         help="closed-loop walking from tau sensors through the learned observer",
-        description="Train proprioception on ROBOT with a learned placement of --budget "
-        "(tau) sensors (or reuse it), freeze its encoder as the observer, and optimise, through the "
-        "differentiable simulator, a small MLP from the 8-d latent to the actuation, so the "
-        "robot walks towards +x. Compared with a blind controller (constant input) and the "
-        "open-loop sinusoid controller at the same number of iterations. Writes "
-        "OUT/control.json, closed_loop.gif, latent.png and distance.png.",
+        # Raw text (pre-wrapped here) so that the epilog lists one scenario a line.
+        description=textwrap.fill(
+            "Train proprioception on ROBOT with a learned placement of --budget "
+            "(tau) sensors (or reuse it), freeze its encoder as the observer, and optimise, "
+            "through the differentiable simulator, a small MLP from the 8-d latent to the "
+            "actuation, so the robot walks towards +x. Compared with a blind controller "
+            "(constant input) and the open-loop sinusoid controller at the same number of "
+            "iterations. Writes OUT/control.json, closed_loop.gif, latent.png, distance.png "
+            "and controllers.pt; with --scenarios, then the disturbance suite's "
+            "OUT/scenarios.json, scenarios.md and scenarios/NAME.gif.",
+            width=78,
+        ),
+        epilog=_scenario_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("robot", help="a legged library robot (biped2d, elephant2d, ...)")
     p.add_argument(
@@ -78,6 +107,20 @@ def add_parsers(sub) -> None:
         "controller sets each interval's start and end value: a line segment without lag); "
         "default %(default)s",
     )
+    p.add_argument(
+        "--scenarios",
+        type=_scenario_names,
+        default=None,
+        metavar="NAMES",
+        help="after the experiment (its finished parts reused), walk the three controllers in "
+        "these disturbance scenarios: 'all' or names separated by commas (listed below)",
+    )
+    p.add_argument(
+        "--scenario-seeds",
+        type=int_in(1, 100),
+        default=3,
+        help="seeds 0..N-1 of every scenario with random parts (the pushes); default %(default)s",
+    )
     p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
     p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
     p.add_argument("--workers", type=WORKERS, default=None, help="data generation processes")
@@ -86,6 +129,11 @@ def add_parsers(sub) -> None:
 
 def cmd_control(args) -> int:
     check_out_dir(args.out)
+    if args.scenarios is not None:
+        from ..control.scenarios import select
+        from ..robots import make_robot
+
+        select(args.scenarios, make_robot(args.robot).dim)  # before any work: a 2D/3D mismatch
     from ..experiments.control_run import run_control
 
     summary = run_control(
@@ -102,9 +150,16 @@ def cmd_control(args) -> int:
         truncate=args.truncate or None,
         imitation_noise=args.imitation_noise,
         hold=args.hold,
+        reuse_controllers=args.scenarios is not None,
     )
     print(f"{'controller':<14}{'distance (cm)':>14}")
     for name, c in summary["controllers"].items():
         print(f"{name:<14}{100 * c['final_distance_m']:>14.2f}")
     print(f"wrote {Path(args.out) / 'control.json'}, closed_loop.gif, latent.png, distance.png")
+    if args.scenarios is not None:
+        from ..experiments.control_scenarios import scenarios_of_run
+
+        scenarios_of_run(args.out, args.scenarios, range(args.scenario_seeds))
+        print((Path(args.out) / "scenarios.md").read_text())
+        print(f"wrote {Path(args.out) / 'scenarios.json'}, scenarios.md, scenarios/*.gif")
     return 0

@@ -3,7 +3,9 @@
 - `open_loop`: the sinusoid controller of the motion datasets and of the open-loop baseline,
   its task losses and its optimiser (backtracking Adam);
 - `closed_loop`: closed-loop control from a learned observer (paper Section VI): a controller
-  that sees only the placed sensors through a `softsense.models.DeployedObserver`.
+  that sees only the placed sensors through a `softsense.models.DeployedObserver`;
+- `scenarios`: the disturbance suite (pushes, friction, slopes, a payload, a long walk) as
+  named, seeded configurations and the scenes they build (no torch, no Warp at import).
 
 The whole experiment of ``softsense control`` (data, observer training, the three controllers,
 pictures) is an application and lives in `softsense.experiments.control_run`.
@@ -27,6 +29,13 @@ _EXPORTS = {
     "line_command": "closed_loop",
     "optimise_closed_loop": "closed_loop",
     "optimise_open_loop": "closed_loop",
+    "open_loop_rollout": "closed_loop",
+    "SCENARIOS": "scenarios",
+    "Disturbance": "scenarios",
+    "Payload": "scenarios",
+    "Push": "scenarios",
+    "Realised": "scenarios",
+    "Scenario": "scenarios",
     "BASIS": "open_loop",
     "BacktrackingAdam": "open_loop",
     "Task": "open_loop",

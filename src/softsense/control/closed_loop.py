@@ -53,12 +53,17 @@ class LatentController(nn.Module):
 class ClosedLoopResult:
     """``distance`` (iterations + 1,) m walked by the centre of mass towards +x at each
     iteration, then by the controller kept (the best evaluated); ``latents`` (intervals,
-    latent) and ``actuation`` (steps, G) of that controller's rollout."""
+    latent) and ``actuation`` (steps, G) of that controller's rollout; ``weights`` or
+    ``controller``: the controller kept itself."""
 
     distance: list[float]
     latents: np.ndarray
     actuation: np.ndarray
     settings: dict = field(default_factory=dict)
+    #: The controller kept: the open loop's (G, K + 1) sinusoid weights (`actuation_from`
+    #: plays them for any horizon), or the closed loop's / blind `LatentController`.
+    weights: np.ndarray | None = None
+    controller: LatentController | None = None
 
 
 def closed_loop_rollout(
@@ -73,6 +78,8 @@ def closed_loop_rollout(
     average: bool = False,
     truncate: int | None = None,
     hold: str = "step",
+    disturbance=None,
+    on_interval=None,
 ):
     """Run the closed loop for ``steps`` steps; returns (final x (P, d) tensor, latents
     (K, latent) tensor, actuation (steps, G) tensor). ``sensors``: particle indices of the
@@ -82,7 +89,11 @@ def closed_loop_rollout(
     just ended (see `SensorReader`) rather than their instantaneous values. ``truncate``:
     cut the gradient's path through the body state every ``truncate`` control intervals
     (truncated backpropagation through time, see `optimise_closed_loop`); the rollout itself
-    is unchanged. ``hold``: how the actuators follow each command (`held_actuation`)."""
+    is unchanged. ``hold``: how the actuators follow each command (`held_actuation`).
+    ``disturbance``: a `softsense.control.scenarios.Disturbance` (a push, applied to the
+    velocities at the start of the control interval that contains its step; None: none).
+    ``on_interval(step, x, v)``: called with each interval's start state (after a push) and
+    the final state, x and v (P, d) tensors (to record the walk)."""
     x, v, C, F = _state_tensors(state)
     reader = SensorReader(sensors, next(observer.parameters()).dtype, average)
     ctrl_dtype = next(controller.parameters()).dtype
@@ -98,6 +109,10 @@ def closed_loop_rollout(
             carry = carry + (x - x.detach())
             x, v, C, F, readings = (t.detach() for t in (x, v, C, F, readings))
             previous = previous.detach()  # the ramp's start is part of the window's state
+        if disturbance is not None:
+            v = pushed(disturbance, k, interval, v)
+        if on_interval is not None:
+            on_interval(start, x, v)
         z = observer(readings)  # (1, latent)
         a = controller(z.to(ctrl_dtype))[0].double()  # (G,)
         latents.append(z[0])
@@ -106,7 +121,48 @@ def closed_loop_rollout(
         acts.append(act)
         engine = engines[k] if engines is not None else None
         x, v, C, F, readings = reader.advance(model, x, v, C, F, act, engine)
+    if on_interval is not None:
+        on_interval(steps, x, v)
     return x + carry, torch.stack(latents), torch.cat(acts)
+
+
+def pushed(disturbance, k: int, interval: int, v: torch.Tensor) -> torch.Tensor:
+    """Velocities ``v`` (P, d) at the start of control interval ``k``: plus the push's ``dv``
+    on every particle where ``k`` is the disturbance's `push_interval`, else ``v`` itself."""
+    if k != disturbance.push_interval(interval):
+        return v
+    return v + torch.as_tensor(disturbance.dv, dtype=v.dtype, device=v.device)
+
+
+def open_loop_rollout(
+    model,
+    state,
+    actuation,
+    interval: int,
+    disturbance=None,
+    on_interval=None,
+    engine: CheckpointedRollout | None = None,
+) -> torch.Tensor:
+    """Play the actuation sequence ``actuation`` (steps, G) from ``state`` in control
+    intervals of ``interval`` steps, as the closed loop runs (one `simulate` call per
+    interval); returns the final x (P, d) tensor. ``disturbance`` and ``on_interval`` as in
+    `closed_loop_rollout` (the push lands at the same step as there). ``engine``: one
+    `CheckpointedRollout` reused for every interval (no gradient is taken through it)."""
+    x, v, C, F = _state_tensors(state)
+    act = torch.as_tensor(np.asarray(actuation, np.float64))
+    steps = len(act)
+    for k, start in enumerate(range(0, steps, interval)):
+        if disturbance is not None:
+            v = pushed(disturbance, k, interval, v)
+        if on_interval is not None:
+            on_interval(start, x, v)
+        xs, vs, Cs, Fs = simulate(
+            model, x, v, act[start : start + interval], C0=C, F0=F, engine=engine
+        )
+        x, v, C, F = xs[-1], vs[-1], Cs[-1], Fs[-1]
+    if on_interval is not None:
+        on_interval(steps, x, v)
+    return x
 
 
 class SensorReader:
@@ -291,7 +347,8 @@ def optimise_closed_loop(
     return ClosedLoopResult(
         distance,
         *kept,
-        {
+        controller=controller,
+        settings={
             "lr": lr,
             "interval": interval,
             "steps": steps,
@@ -337,7 +394,7 @@ def optimise_open_loop(
     distance.append(-best_loss - x0)  # the controller kept: the best one found
     act, _ = actuation_from(best_w, steps, model.dt, robot.frequency)
     return ClosedLoopResult(
-        distance, np.zeros((0, 0)), act, {"lr": lr, "steps": steps, "seed": seed}
+        distance, np.zeros((0, 0)), act, {"lr": lr, "steps": steps, "seed": seed}, best_w
     )
 
 

@@ -16,7 +16,11 @@ optimisation.
    around the gait); and the blind one (constant input -> MLP) from scratch;
 4. ``OUT/control.json`` (distances per iteration, settings), ``OUT/closed_loop.gif`` (the
    closed-loop walk, sensors marked), ``OUT/latent.png`` (the latent trajectory, first two
-   principal components: a cyclic gait draws a loop) and ``OUT/distance.png``.
+   principal components: a cyclic gait draws a loop) and ``OUT/distance.png``;
+5. ``OUT/controllers.pt``: the three controllers kept (`Controllers`, with the settings that
+   made them), which the disturbance suite (`softsense.experiments.control_scenarios`)
+   evaluates; with ``reuse_controllers=True`` a run whose folder holds them for the same
+   settings returns its ``control.json`` without optimising again.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from ..control.closed_loop import imitate, optimise_closed_loop, optimise_open_l
 from ..data import generate, open_dataset
 from ..robots import make_robot
 from .config import RunConfig
+from .control_scenarios import Controllers
 from .layout import is_done
 from .run_model import load_run_model
 from .train import train_run
@@ -57,16 +62,26 @@ def run_control(
     imitation_noise: float = 0.2,
     hold: str = "line",
     sensors: int | None = None,
+    reuse_controllers: bool = False,
 ) -> dict:
     """Run the experiment into ``out``; returns the summary written to ``control.json``.
 
     ``budget``: tau, the number of sensors the observer reads (``sensors`` is its old name,
-    still accepted; ``control.json`` keeps the key ``"sensors"``).
+    still accepted; ``control.json`` keeps the key ``"sensors"``). ``reuse_controllers``: when
+    ``out`` holds ``controllers.pt`` and ``control.json`` made with these settings, return
+    that summary instead of optimising the controllers again.
     """
     if sensors is not None:
         if budget not in (DEFAULT_BUDGET, sensors):
             raise ValueError(f"budget={budget} and sensors={sensors} differ; pass budget only")
         budget = sensors
+    key = {
+        "robot": robot_name, "budget": budget, "seconds": seconds, "iterations": iterations,
+        "interval_s": interval_s, "lr": lr, "data": data, "seed": seed, "profile": profile,
+        "truncate": truncate, "imitation_noise": imitation_noise, "hold": hold,
+    }  # fmt: skip
+    if reuse_controllers and (done := finished_controllers(out, key)) is not None:
+        return done
     from tqdm import tqdm
 
     robot = make_robot(robot_name)
@@ -144,7 +159,24 @@ def run_control(
     (out / "control.json").write_text(json.dumps(summary, indent=2))
     closed = results["closed_loop"][0]
     _pictures(robot, model, state, closed, results, particles, out)
+    trained = Controllers(
+        results["open_loop"][0].weights, robot.frequency, closed.controller,
+        results["blind"][0].controller, interval, hold,
+    )  # fmt: skip
+    trained.save(out / "controllers.pt", key)  # last: its presence marks a finished run
     return summary
+
+
+def finished_controllers(out: str | Path, key: dict) -> dict | None:
+    """The ``control.json`` summary of the run in ``out`` when it finished (its
+    ``controllers.pt`` written) with the settings ``key``, else None."""
+    out = Path(out)
+    if not ((out / "controllers.pt").is_file() and (out / "control.json").is_file()):
+        return None
+    _, settings = Controllers.load(out / "controllers.pt")
+    if settings != key:
+        return None
+    return json.loads((out / "control.json").read_text())
 
 
 def _pictures(robot, model, state, closed, results, particles, out: Path) -> None:

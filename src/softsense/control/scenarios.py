@@ -99,7 +99,9 @@ class Scenario:
     a factor drawn from [1 - ``push_jitter``, 1 + ``push_jitter``] and applied at a time drawn
     uniformly from ``push_window`` (fractions of the horizon). ``seconds``: the horizon (s;
     None: the experiment's). ``dims``: the robot dimensions it applies to (a sideways push
-    needs a third axis). The other fields are as in `Realised`."""
+    needs a third axis). The other fields are as in `Realised`; the scenarios that carry the
+    robot further than the trained walk start further back (``shift_x``) to stay clear of the
+    domain's wall (in the trained 0.5 s walk, centred, biped2d's front comes close to it)."""
 
     name: str
     description: str
@@ -156,8 +158,9 @@ SCENARIOS: dict[str, Scenario] = {
         ),
         Scenario(
             "push-forward",
-            "pushed on: +0.5 m/s (+-20 %) on the whole body at 30-70 % of the walk",
+            "pushed on: +0.5 m/s (+-20 %) on the whole body at 30-70 % (start 0.15 m back)",
             push_dv=(0.5, 0.0, 0.0),
+            shift_x=-0.15,
         ),
         Scenario(
             "push-lateral",
@@ -168,7 +171,12 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("friction-0.2", "slippery ground: friction 0.2 instead of 0.5", friction=0.2),
         Scenario("friction-1.0", "grippy ground: friction 1.0 instead of 0.5", friction=1.0),
         Scenario("slope-up-5", "uphill: gravity tilted 5 degrees, against +x", slope_deg=5.0),
-        Scenario("slope-down-5", "downhill: gravity tilted 5 degrees, along +x", slope_deg=-5.0),
+        Scenario(
+            "slope-down-5",
+            "downhill: gravity tilted 5 degrees, along +x (start 0.15 m back)",
+            slope_deg=-5.0,
+            shift_x=-0.15,
+        ),
         Scenario(
             "payload",
             "a dense passive block (4000 kg/m^3, 8 x 4 cm) resting on the back",

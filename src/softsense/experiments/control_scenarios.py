@@ -37,7 +37,6 @@ from ..control.scenarios import SCENARIOS, Scenario, build, parse_names, scenari
 
 __all__ = [
     "CONTROLLERS",
-    "FALL_HEIGHT",
     "FALL_TILT_DEG",
     "SCENARIOS",
     "Controllers",
@@ -51,27 +50,26 @@ __all__ = [
 
 #: The controllers in table order, as named in ``control.json``.
 CONTROLLERS = ("open_loop", "closed_loop", "blind")
-#: A walk fell when its centre of mass sank below this fraction of its start height.
-FALL_HEIGHT = 0.5
-#: ... or when the body's up axis turned further than this from vertical (degrees).
-FALL_TILT_DEG = 60.0
+#: A walk fell when the body's up axis turned further than this from vertical (degrees).
+FALL_TILT_DEG = 80.0
 #: The most frames of a scenario's GIF.
 GIF_FRAMES = 40
 
 
-def fell(height_ratio: float, tilt: float) -> bool:
-    """Whether a walk fell: at some control step its centre of mass was below `FALL_HEIGHT`
-    (50 %) of its start height above the ground (``height_ratio``, the smallest ratio of the
-    walk), or the body's up axis was tilted more than `FALL_TILT_DEG` (60 degrees) from
-    vertical (``tilt``, the largest `tilt_deg` of the walk, degrees).
+def fell(tilt: float) -> bool:
+    """Whether a walk fell: at some control step the body's up axis was tilted more than
+    `FALL_TILT_DEG` (80 degrees) from vertical (``tilt``: the largest `tilt_deg` of the walk,
+    degrees), i.e. the robot was within 10 degrees of lying on its side, or past it (on its
+    back, upside down).
 
-    Why these thresholds: a legged robot's centre of mass sits on its legs (biped2d's at
-    ~0.12 m, the legs 0.12 m long, the body 0.08 m thick); a gait bobs it by a few percent,
-    a collapse onto the body or a tip-over onto its side or back takes it to the body's own
-    half-thickness (~0.04 m, a third). Walking gaits tilt the body by tens of degrees at most;
-    60 degrees is most of the way to lying on its front or back (90), which a soft robot
-    without arms does not get up from."""
-    return bool(height_ratio < FALL_HEIGHT or tilt > FALL_TILT_DEG)
+    Why the tilt, and why 80: measured on biped2d's optimised open-loop gait (15 iterations,
+    0.5 s), a walk tilts the body by at most 13-18 degrees in every scenario of the suite,
+    while in the 2 s walk it reared up to 71.5 degrees and came back down to walk on (not a
+    fall: 80 keeps it out with a margin). The centre of mass height is reported
+    (``min_height_ratio``) but is no criterion: the same gaits crouch to 38-48 % of their
+    start height while walking (the soft legs splay), as low as a body lying on its side
+    (biped2d's half-thickness 0.04 m over its 0.117 m start height: 34 %)."""
+    return bool(tilt > FALL_TILT_DEG)
 
 
 def tilt_deg(x0: np.ndarray, x: np.ndarray, mass: np.ndarray) -> float:
@@ -209,7 +207,7 @@ def _metrics(robot, model, trace, status: str) -> dict:
     )
     out.update(min_height_ratio=ratio, max_tilt_deg=tilt, hit_wall=bool(wall))
     if status == "ok":
-        out.update(distance_m=float(w @ good[-1][1][:, 0] - w @ x0[:, 0]), fell=fell(ratio, tilt))
+        out.update(distance_m=float(w @ good[-1][1][:, 0] - w @ x0[:, 0]), fell=fell(tilt))
     return out
 
 
@@ -302,7 +300,7 @@ def evaluate_scenarios(
         "trained_seconds": seconds,
         "control_interval_steps": controllers.interval,
         "hold": controllers.hold,
-        "fall_rule": {"min_height_ratio_below": FALL_HEIGHT, "max_tilt_deg_above": FALL_TILT_DEG},
+        "fall_rule": {"max_tilt_deg_above": FALL_TILT_DEG},
         "distance": "centre of mass of the robot's own particles, towards +x (m)",
         "scenarios": rows,
         "suite_mean_distance_m": _suite_means(rows),
@@ -357,8 +355,8 @@ def scenarios_markdown(result: dict) -> str:
         "",
         f"Distance walked by the robot's centre of mass towards +x (mean ± std over the "
         f"configurations of seeds {result['seeds']}; one configuration where nothing is "
-        f"random) and falls (centre of mass below {FALL_HEIGHT:.0%} of its start height or "
-        f"body tilted over {FALL_TILT_DEG:g} degrees).",
+        f"random) and falls (the body tilted over {FALL_TILT_DEG:g} degrees from upright at "
+        "some control step).",
         "",
         "| scenario | " + " | ".join(names) + " |",
         "| --- |" + " --- |" * len(names),

@@ -265,3 +265,30 @@ def test_ramp_imitation_plays_the_gait_back_through_the_ramp():
     assert np.abs(act - gait[:100])[20:].max() < 0.5 * step_error[20:].max()
     with pytest.raises(ValueError, match="hold"):
         closed_loop_rollout(model, state, obs, ctrl.double(), sensors, 40, 20, hold="cubic")
+
+
+def test_the_optimisers_return_the_controller_they_kept():
+    """`optimise_closed_loop` gives back the controller it kept (its walk is the distance
+    reported), `optimise_open_loop` the sinusoid weights whose actuation it reports: what
+    ``softsense control`` saves for the disturbance suite."""
+    from softsense.control import actuation_from, optimise_closed_loop, optimise_open_loop
+    from softsense.robots.library import biped2d
+
+    model, state = _scene()
+    sensors = np.array([3, 40, 90, 150])
+    obs = _observer(len(sensors))
+    res = optimise_closed_loop(model, state, obs, sensors, 40, 20, iterations=3, lr=0.05)
+    assert isinstance(res.controller, LatentController) and res.weights is None
+    with torch.no_grad():
+        x, _, _ = closed_loop_rollout(model, state, obs, res.controller, sensors, 40, 20)
+    mass = torch.from_numpy(model.mass.numpy())
+    x0 = torch.from_numpy(state.x.numpy())
+    walked = float((mass * (x - x0)[:, 0]).sum() / mass.sum())
+    assert walked == pytest.approx(res.distance[-1], abs=1e-12)
+    assert res.distance[-1] == max(res.distance[:-1])
+    robot = biped2d(spacing=1 / 64)
+    model, state = robot.finalize()
+    res = optimise_open_loop(robot, model, state, 30, iterations=2, seed=3)
+    assert res.controller is None and res.weights.shape == (model.num_groups, 5)
+    act, _ = actuation_from(res.weights, 30, model.dt, robot.frequency)
+    assert np.array_equal(act, res.actuation)

@@ -308,3 +308,50 @@ def test_control_scenarios_cli_errors_and_help(tmp_path, capsys):
     for name, scenario in SCENARIOS.items():
         assert any(line.split() and line.split()[0] == name for line in lines), name
         assert any(scenario.description in line for line in lines)
+
+
+def test_control_cli_runs_the_experiment_with_reuse_then_the_suite(tmp_path, capsys, monkeypatch):
+    """``softsense control ROBOT --scenarios ...``: the experiment is asked to reuse finished
+    controllers, then the suite walks them (here a stand-in run: tiny controllers, a random
+    observer, 0.02 s) and the table is printed and written."""
+    from softsense.control import BASIS
+    from softsense.experiments import control_run, run_model
+    from softsense.experiments.control_scenarios import Controllers
+
+    calls = []
+
+    def fake_run_control(robot, budget, out, **kwargs):
+        calls.append(kwargs["reuse_controllers"])
+        out = tmp_path / "ctl"
+        out.mkdir(exist_ok=True)
+        summary = {
+            "robot": robot, "sensor_particles": SENSORS.tolist(), "simulated_s": 0.02,
+            "controllers": {"open_loop": {"final_distance_m": 0.0}},
+        }  # fmt: skip
+        (out / "control.json").write_text(json.dumps(summary))
+        G = 4
+        Controllers(
+            np.zeros((G, BASIS + 1)), 4.0, _controller(2 * G), _controller(2 * G, True), 10,
+            "line",
+        ).save(out / "controllers.pt", {})  # fmt: skip
+        return summary
+
+    class FakeRun:
+        def observer(self, outputs):
+            assert outputs == ("latent",)
+            return _observer(len(SENSORS))
+
+    monkeypatch.setattr(control_run, "run_control", fake_run_control)
+    monkeypatch.setattr(run_model, "load_run_model", lambda folder: FakeRun())
+    out = tmp_path / "ctl"
+    args = ["control", "biped2d", "--out", str(out), "--scenarios", "nominal,push-back"]
+    assert main([*args, "--scenario-seeds", "2"]) == 0
+    assert calls == [True]
+    printed = capsys.readouterr().out
+    assert "| nominal |" in printed and "| push-back |" in printed
+    result = json.loads((out / "scenarios.json").read_text())
+    assert result["seeds"] == [0, 1] and [r["name"] for r in result["scenarios"]] == [
+        "nominal",
+        "push-back",
+    ]
+    assert (out / "scenarios" / "push-back.gif").is_file()

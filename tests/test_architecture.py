@@ -19,9 +19,10 @@ ROOT = Path(__file__).resolve().parents[1] / "src" / "softsense"
 #: Layer of every top-level package (or module) of softsense; higher imports lower. Packages
 #: on the same layer do not import each other. docs/architecture.md draws the same picture.
 LAYERS = {
-    "cli": 9,
-    "experiments": 8,  # the applications: grids, reports, closed-loop runs, export
-    "bench": 8,
+    "cli": 10,
+    "experiments": 9,  # the applications: grids, reports, closed-loop runs, export
+    "bench": 9,
+    "envs": 8,  # Gymnasium environments: below the applications, which may run them
     "viz": 7,
     "data": 6,
     "control": 5,
@@ -124,6 +125,8 @@ def test_viz_and_control_import_nothing_above_them():
             assert "experiments" not in ups and "cli" not in ups, module
         if _top(module) == "control":
             assert not ups & {"data", "viz", "experiments", "bench", "cli"}, module
+        if _top(module) == "envs":  # the latent observer runs the ONNX file, not experiments
+            assert not ups & {"experiments", "bench", "cli"}, module
 
 
 def test_one_registry_of_method_names():

@@ -130,7 +130,7 @@ def add_parsers(sub) -> None:
 def cmd_control(args) -> int:
     check_out_dir(args.out)
     if args.scenarios is not None:
-        from ..control.scenarios import select
+        from ..experiments.control_scenarios import select
         from ..robots import make_robot
 
         select(args.scenarios, make_robot(args.robot).dim)  # before any work: a 2D/3D mismatch

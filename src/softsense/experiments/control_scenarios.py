@@ -45,6 +45,7 @@ __all__ = [
     "parse_names",
     "scenario_names",
     "scenarios_of_run",
+    "select",
     "tilt_deg",
 ]
 

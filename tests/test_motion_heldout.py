@@ -281,3 +281,22 @@ def test_a_larger_varied_store_begins_with_the_smaller_ones_restarts(tmp_path, b
     assert big.items > n
     for name in ("readings", "target_x", "restart", "objective", "frequency_hz", "loss"):
         np.testing.assert_array_equal(np.asarray(small[name][:n]), np.asarray(big[name][:n]))
+
+
+@pytest.mark.parametrize("name", ["heldout", "heldout-large"])
+def test_the_heldout_profiles_are_unchanged_by_the_disturbed_one(name):
+    """heldout-disturbed adds a setting, a field and meta of its own; the varied profiles
+    record none of them, so their stores stay bit-identical (the store itself: the smaller
+    varied store above is checked item for item against heldout-disturbed's nominal
+    restarts in tests/test_domain_randomisation.py)."""
+    from softsense.data.motion import VARY_SETTINGS
+
+    prof = PROFILES[name]
+    robot = make_robot("biped2d")
+    assert prof.vary and not prof.disturbed
+    assert tuple(fields(robot, prof)) == OLD_FIELDS + tuple(VARY_FIELDS)
+    assert set(profile_settings(prof)) == OLD_PROFILE_KEYS | set(VARY_SETTINGS)
+    meta = dataset_meta(robot, prof)
+    assert "scenarios" not in meta and "restart_scenarios" not in meta
+    disturbed = PROFILES["heldout-disturbed"]
+    assert replace(disturbed, name=name, disturbed=False, restarts=prof.restarts) == prof

@@ -355,3 +355,28 @@ def test_control_cli_runs_the_experiment_with_reuse_then_the_suite(tmp_path, cap
         "push-back",
     ]
     assert (out / "scenarios" / "push-back.gif").is_file()
+
+
+def test_one_fall_rule_the_tilt_of_a_rotated_body_batched_or_not():
+    """softsense.control.falls is the one fall rule: the suite's tilt and verdict are its, a
+    rigidly rotated body tilts by the rotation's angle, and a stack of S bodies gives each
+    body's tilt."""
+    from softsense.control import falls
+    from softsense.experiments import control_scenarios
+
+    assert control_scenarios.tilt_deg is falls.tilt_degrees
+    assert control_scenarios.fell is falls.fell and control_scenarios.FALL_TILT_DEG == 80
+    robot = _robot()
+    rest = robot.x.astype(np.float64)
+    mass = np.linspace(1.0, 2.0, len(rest))  # uneven: the weighting is by mass
+    bodies = []
+    for deg in (0.0, 30.0, 79.0, 81.0, 135.0):
+        a = math.radians(deg)
+        rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        bodies.append((rest - rest.mean(0)) @ rot.T + np.array([0.3, 0.1]))
+        tilt = falls.tilt_degrees(rest, bodies[-1], mass)
+        assert isinstance(tilt, float) and tilt == pytest.approx(deg, abs=1e-9)
+        assert falls.fell(tilt) == (deg > 80)
+    stacked = falls.tilt_degrees(rest, np.stack(bodies), mass)
+    assert stacked.shape == (5,)
+    np.testing.assert_allclose(stacked, [0, 30, 79, 81, 135], atol=1e-9)

@@ -121,7 +121,30 @@ def add_parsers(sub) -> None:
         default=3,
         help="seeds 0..N-1 of every scenario with random parts (the pushes); default %(default)s",
     )
-    p.add_argument("--profile", default="quick", help="motion dataset profile for the observer")
+    p.add_argument(
+        "--train-scenarios",
+        type=_scenario_names,
+        default=None,
+        metavar="NAMES",
+        help="train all three controllers by domain randomisation on these scenarios: 'all' "
+        "(every scenario for the robot but long-2s) or names separated by commas; each "
+        "iteration optimises the mean distance over --train-draws realisations (default: "
+        "the training scene only)",
+    )
+    p.add_argument(
+        "--train-draws",
+        type=int_in(1, 1000),
+        default=None,
+        metavar="K",
+        help="realisations per iteration, dealt from a seeded deck of the --train-scenarios "
+        "(default: one of each scenario per iteration)",
+    )
+    p.add_argument(
+        "--profile",
+        default="quick",
+        help="motion dataset profile for the observer (default %(default)s; heldout-disturbed: "
+        "18 restarts, each walked in one scenario of the suite, see docs/data.md)",
+    )
     p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
     p.add_argument("--workers", type=WORKERS, default=None, help="data generation processes")
     p.set_defaults(func=cmd_control)
@@ -129,11 +152,17 @@ def add_parsers(sub) -> None:
 
 def cmd_control(args) -> int:
     check_out_dir(args.out)
-    if args.scenarios is not None:
-        from ..experiments.control_scenarios import select
+    if args.train_draws is not None and args.train_scenarios is None:
+        raise ValueError("--train-draws needs --train-scenarios (the scenarios to draw from)")
+    if args.scenarios is not None or args.train_scenarios is not None:
+        from ..experiments.control_scenarios import select, training_scenarios
         from ..robots import make_robot
 
-        select(args.scenarios, make_robot(args.robot).dim)  # before any work: a 2D/3D mismatch
+        dim = make_robot(args.robot).dim
+        if args.scenarios is not None:
+            select(args.scenarios, dim)  # before any work: a 2D/3D mismatch
+        if args.train_scenarios is not None:
+            training_scenarios(args.train_scenarios, dim)  # and long-2s, not trained in
     from ..experiments.control_run import run_control
 
     summary = run_control(
@@ -151,6 +180,8 @@ def cmd_control(args) -> int:
         imitation_noise=args.imitation_noise,
         hold=args.hold,
         reuse_controllers=args.scenarios is not None,
+        train_scenarios=args.train_scenarios,
+        train_draws=args.train_draws,
     )
     print(f"{'controller':<14}{'distance (cm)':>14}")
     for name, c in summary["controllers"].items():

@@ -40,7 +40,9 @@ def add_parsers(sub) -> None:
     g.add_argument(
         "--profile",
         default="quick",
-        help="smoke, quick or paper; motion also heldout (18 restarts, varied controllers, for splits by restart) (default: %(default)s)",
+        help="smoke, quick or paper; motion also heldout (18 restarts, varied controllers, for "
+        "splits by restart), heldout-large (48) and heldout-disturbed (heldout, each restart "
+        "walked in one scenario of the disturbance suite; walking robots) (default: %(default)s)",
     )
     g.add_argument(
         "--objective",

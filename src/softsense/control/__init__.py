@@ -5,7 +5,10 @@
 - `closed_loop`: closed-loop control from a learned observer (paper Section VI): a controller
   that sees only the placed sensors through a `softsense.models.DeployedObserver`;
 - `scenarios`: the disturbance suite (pushes, friction, slopes, a payload, a long walk) as
-  named, seeded configurations and the scenes they build (no torch, no Warp at import).
+  named, seeded configurations and the scenes they build (no torch, no Warp at import);
+- `randomised`: domain randomisation, the controllers optimised for the mean walk over
+  scenes drawn from the suite;
+- `falls`: the one fall rule of walking robots (`tilt_degrees`, `fell`; NumPy only).
 
 The whole experiment of ``softsense control`` (data, observer training, the three controllers,
 pictures) is an application and lives in `softsense.experiments.control_run`.
@@ -30,6 +33,13 @@ _EXPORTS = {
     "optimise_closed_loop": "closed_loop",
     "optimise_open_loop": "closed_loop",
     "open_loop_rollout": "closed_loop",
+    "TrainingScenes": "randomised",
+    "optimise_closed_loop_randomised": "randomised",
+    "optimise_open_loop_randomised": "randomised",
+    "walk_and_gradient": "randomised",
+    "FALL_TILT_DEG": "falls",
+    "fell": "falls",
+    "tilt_degrees": "falls",
     "SCENARIOS": "scenarios",
     "Disturbance": "scenarios",
     "Payload": "scenarios",

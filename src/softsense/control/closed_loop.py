@@ -64,6 +64,9 @@ class ClosedLoopResult:
     #: plays them for any horizon), or the closed loop's / blind `LatentController`.
     weights: np.ndarray | None = None
     controller: LatentController | None = None
+    #: Domain randomisation (`softsense.control.randomised`): per iteration, per draw, the
+    #: scenario's name, seed and distance (m); empty for an undisturbed optimisation.
+    draws: list = field(default_factory=list)
 
 
 def closed_loop_rollout(

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..sim import as_actuation
 from ..sim.adjoint import CheckpointedRollout
+from ..sim.state import empty_state_like
 
 __all__ = [
     "ALIASES",
@@ -42,6 +43,7 @@ __all__ = [
     "objective_by_name",
     "objective_names",
     "objectives",
+    "pushed_loss_and_gradient",
     "tip_mask",
 ]
 
@@ -190,8 +192,20 @@ class Task:
     are unchanged.
     """
 
-    def __init__(self, robot, model, state, restart_rng, objective: int | str = 0, tip=None):
+    def __init__(
+        self,
+        robot,
+        model,
+        state,
+        restart_rng,
+        objective: int | str = 0,
+        tip=None,
+        particles: int | None = None,
+    ):
         names = objective_names(robot, tip)
+        #: The loss reads particles 0..particles-1 only (None: all of them); a scene with a
+        #: payload appended after the robot's particles passes the robot's count.
+        self.particles = particles
         if isinstance(objective, str):
             objective = objective_by_name(robot, objective, tip)
         elif not 0 <= objective < len(objectives(robot, tip)):
@@ -203,8 +217,8 @@ class Task:
             )
         self.objective = int(objective)
         self.name = names[self.objective]
-        self.mass = model.mass.numpy().astype(np.float64)
-        x0 = state.x.numpy().astype(np.float64)
+        self.mass = model.mass.numpy().astype(np.float64)[:particles]
+        x0 = state.x.numpy().astype(np.float64)[:particles]
         self.rest = x0
         self.arm = is_clamped(robot, tip)
         if tip is not None and not self.arm:
@@ -238,6 +252,14 @@ class Task:
             self.target = target
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        if self.particles is not None:  # the robot's particles: the rest get no gradient
+            loss, grad = self._loss(x[: self.particles])
+            full = np.zeros(x.shape, np.float64)
+            full[: self.particles] = grad
+            return loss, full
+        return self._loss(x)
+
+    def _loss(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         x = x.astype(np.float64)
         if self.name == "explore":
             return explore_loss(x, self.rest, self.arm)
@@ -285,6 +307,58 @@ def loss_and_gradient(
     # Chain rule through tanh(basis @ W^T): dL/dW = ((1 - a^2) dL/da)^T basis.
     dz = grads.actuation[:, 0, :] * (1.0 - act_np**2)
     return loss, dz.T @ basis, frames
+
+
+def pushed_loss_and_gradient(
+    rolls: tuple[CheckpointedRollout, CheckpointedRollout],
+    state,
+    task,
+    weights: np.ndarray,
+    steps: int,
+    frequency: float,
+    observe: list[int],
+    push: tuple[int, tuple[float, ...]] | None,
+):
+    """`loss_and_gradient` with a push: at step ``push[0]`` the velocity change ``push[1]``
+    (m/s, (d,)) is added to every particle's velocity, between the steps before it and the
+    steps from it on (a uniform velocity change: strain, strain rate and positions unchanged
+    at that instant). ``rolls``: two `CheckpointedRollout` s of one model, one for each part
+    of the walk (reused between calls). An observed state at the push step is the pushed one.
+
+    The gradient is exact: the adjoint of the pushed state is the adjoint of the state before
+    the push (v' = v + dv has dv'/dv = I), handed from the second part's backward pass to the
+    first's. ``push`` None, or at or after ``steps``: `loss_and_gradient` on ``rolls[0]``
+    itself (the same numbers)."""
+    if push is None or push[0] >= steps:
+        return loss_and_gradient(rolls[0], state, task, weights, steps, frequency, observe)
+    at, dv = int(push[0]), np.asarray(push[1], np.float64)
+    first, second = rolls
+    model = first.model
+    act_np, basis = actuation_from(weights, steps, model.dt, frequency)
+    frames: dict[int, object] = {}
+    if at > 0:
+        act1 = as_actuation(model, act_np[:at], requires_grad=True)
+        obs1 = first.forward(state, act1, observe=[t for t in observe if t < at] + [at])
+        frames.update((t, s) for t, s in obs1.items() if t < at)
+        before = obs1[at]
+    else:
+        before = state
+    kicked = empty_state_like(before, requires_grad=False)
+    kicked.assign(before)
+    v = before.v.numpy()
+    kicked.v.assign((v + dv).astype(v.dtype))
+    frames[at] = kicked
+    act2 = as_actuation(model, act_np[at:], requires_grad=True)
+    later = sorted({t - at for t in observe if t > at} | {steps - at})
+    obs2 = second.forward(kicked, act2, observe=later)
+    frames.update((t + at, s) for t, s in obs2.items())
+    loss, dx = task(obs2[steps - at].x.numpy())
+    g2 = second.backward({steps - at: {"x": dx}})
+    grads = [g2.actuation]
+    if at > 0:
+        grads.insert(0, first.backward({at: g2.state0}).actuation)
+    dz = np.concatenate(grads)[:, 0, :] * (1.0 - act_np**2)
+    return loss, dz.T @ basis, [frames[t] for t in observe]
 
 
 class BacktrackingAdam:

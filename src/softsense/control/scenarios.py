@@ -213,6 +213,29 @@ def parse_names(text: str) -> list[str]:
     return list(dict.fromkeys(parts))
 
 
+#: Scenarios no controller or dataset is trained in: ``long-2s`` changes only the horizon, which
+#: a training run sets itself (its truncation windows, its data's rollout length); it stays
+#: the evaluation's test of walking on past the trained horizon.
+EVALUATION_ONLY = ("long-2s",)
+
+
+def training_scenarios(names: list[str] | str, dim: int) -> list[Scenario]:
+    """The scenarios of `select` (``names``, ``"all"``: every scenario for a ``dim``-D robot)
+    that a controller is trained in: ``"all"`` leaves out `EVALUATION_ONLY`, and naming one of
+    them is a one-line ValueError (as is an unknown name or one for another dimension)."""
+    chosen = select(names, dim)
+    text = names if isinstance(names, str) else ",".join(names)
+    if parse_names(text) == ["all"]:
+        return [s for s in chosen if s.name not in EVALUATION_ONLY]
+    for s in chosen:
+        if s.name in EVALUATION_ONLY:
+            raise ValueError(
+                f"scenario {s.name!r} only changes the horizon and is not trained in; "
+                "set the training horizon with --seconds and choose other scenarios"
+            )
+    return chosen
+
+
 def select(names: list[str] | str, dim: int) -> list[Scenario]:
     """The scenarios called ``names`` (a list, or text for `parse_names`; ``"all"``: every
     scenario for a ``dim``-D robot); a one-line ValueError for an unknown name or one that
@@ -298,15 +321,36 @@ def with_payload(robot, payload: Payload):
     )
 
 
-def build(robot, realised: Realised, precision: str = "float32", res: int | None = None):
+def disturbance_of(realised: Realised, dt: float, dim: int) -> Disturbance | None:
+    """The `Disturbance` of ``realised`` in a scene of time step ``dt`` (s) for a ``dim``-D
+    robot: its push at step ``floor(time_s / dt)``, or None without a push. Raises ValueError
+    for a push along z on a 2D robot."""
+    if realised.push is None:
+        return None
+    dv = tuple(float(c) for c in realised.push.dv)
+    if dim == 2 and dv[2] != 0:
+        raise ValueError(f"scenario {realised.name} pushes along z; a 2D robot has no z axis")
+    return Disturbance(int(math.floor(realised.push.time_s / dt)), dv[:dim])
+
+
+def build(
+    robot,
+    realised: Realised,
+    precision: str = "float32",
+    res: int | None = None,
+    device: str | None = None,
+):
     """The scene of ``realised`` for ``robot``: ``(model, state, steps, disturbance)``.
 
-    ``steps``: round(seconds / dt); ``disturbance``: a `Disturbance` for a push, else None.
-    Particles 0..P-1 are the robot's, in its own order (as in ``robot.finalize()``); a payload's
-    follow. The time step is the robot's own, so control intervals keep their length in steps.
-    ``res``: the grid (default: the robot's, as in `Robot.to_builder`). Raises ValueError for a
+    ``steps``: round(seconds / dt); ``disturbance``: a `Disturbance` for a push, else None
+    (`disturbance_of`). Particles 0..P-1 are the robot's, in its own order (as in
+    ``robot.finalize()``); a payload's follow. The time step is the robot's own, so control
+    intervals keep their length in steps. ``res``: the grid (default: the robot's, as in
+    `Robot.to_builder`); ``device``: Warp's (default: Warp's default). Raises ValueError for a
     sideways push on a 2D robot."""
     d = robot.dim
+    if realised.push is not None and d == 2 and realised.push.dv[2] != 0:
+        raise ValueError(f"scenario {realised.name} pushes along z; {robot.name} is 2D")
     body = robot
     if realised.shift_x:
         cells = 1.0 / (res if res is not None else int(round(1.0 / (2 * robot.spacing))))
@@ -319,16 +363,9 @@ def build(robot, realised: Realised, precision: str = "float32", res: int | None
         kwargs["gravity"] = gravity
     if realised.payload is not None:
         # The robot's own time step (a payload stiffer than the robot would shorten it).
-        nominal, _ = body.finalize(res, precision=precision, **kwargs)
+        nominal, _ = body.finalize(res, precision=precision, device=device, **kwargs)
         kwargs["dt"] = nominal.dt
         body = with_payload(body, realised.payload)
-    model, state = body.finalize(res, precision=precision, **kwargs)
+    model, state = body.finalize(res, precision=precision, device=device, **kwargs)
     steps = int(round(realised.seconds / model.dt))
-    disturbance = None
-    if realised.push is not None:
-        dv = tuple(float(c) for c in realised.push.dv)
-        if d == 2 and dv[2] != 0:
-            raise ValueError(f"scenario {realised.name} pushes along z; {robot.name} is 2D")
-        step = int(math.floor(realised.push.time_s / model.dt))
-        disturbance = Disturbance(step, dv[:d])
-    return model, state, steps, disturbance
+    return model, state, steps, disturbance_of(realised, model.dt, d)

@@ -33,7 +33,7 @@ from ..robots import (
     robot_fingerprint,
 )
 from ..robots.resolve import MESH_SUFFIXES, SPEC_SUFFIXES
-from . import grasp, motion
+from . import disturbed, grasp, motion
 from .store import DatasetError, DatasetStore
 
 KINDS = ("motion", "grasp-shape", "grasp-stiffness")
@@ -224,6 +224,8 @@ def _generate_motion(
     else:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(motion.PROFILES)}")
     robot, worker_robot, named = _motion_robot(robot_ref)
+    if prof.disturbed:
+        disturbed.check_disturbed_robot(robot, prof.name)  # walkers only, before any write
     objective = motion.chosen_objective(robot, prof, objective)  # None: the default
     settings = {
         "kind": "motion",
@@ -238,6 +240,8 @@ def _generate_motion(
         # Only a chosen objective is recorded: the default stores stay as they were. The
         # workers read it from here (`motion.run_restart`).
         **({"objective": objective} if objective is not None else {}),
+        # Only a disturbed profile records how its restarts' scenarios are chosen.
+        **({"disturbances": disturbed.MIX} if prof.disturbed else {}),
     }
     _check_same_robot(str(out), settings)
     store = DatasetStore.create_or_resume(
@@ -247,7 +251,9 @@ def _generate_motion(
         motion.fields(robot, prof),
         settings,
         # A user robot's store keeps its body: figures draw it (no library to rebuild it from).
-        motion.dataset_meta(robot, prof, objective, body=not isinstance(worker_robot, str)),
+        motion.dataset_meta(
+            robot, prof, objective, body=not isinstance(worker_robot, str), seed=seed
+        ),
     )
     valid = _recheck(store).reshape(prof.restarts, prof.iterations)
     todo = [r for r in range(prof.restarts) if not valid[r].all()]

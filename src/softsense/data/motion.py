@@ -19,6 +19,11 @@ robot's frequency times a log-uniform factor) and a scale of its random initial 
 store records them per item (``objective``, ``frequency_hz``, ``init_scale``) and the
 objective names in ``meta["objectives"]`` (what the per-item ``objective`` indexes).
 
+A profile with ``disturbed=True`` (``heldout-disturbed``) walks each restart in one realised
+scenario of the disturbance suite (`softsense.data.disturbed`): the store records the
+restart's scenario per item (``scenario``, an index into ``meta["scenarios"]``) and its
+realised parameters in ``meta["restart_scenarios"]``, and holds the robot's particles only.
+
 Every rollout of every iteration is one item of the store -- from the first, nearly random
 motions to the optimised gait -- so the motions are varied. Per frame an item holds the
 sensor readings of the N candidates, the positions and velocities of the same N particles
@@ -40,14 +45,16 @@ from ..control.open_loop import (
     BacktrackingAdam,
     Task,
     adam_moments,
-    loss_and_gradient,
     objective_by_name,
     objective_names,
     objectives,
+    pushed_loss_and_gradient,
 )
+from ..control.scenarios import build
 from ..robots import Robot, make_robot, robot_fingerprint
 from ..sensing import channel_names, choose_candidates, sensor_readings
 from ..sim.adjoint import CheckpointedRollout
+from .disturbed import restart_records, restart_scenario, scenario_names
 from .store import DatasetStore, Field
 
 
@@ -64,6 +71,10 @@ class MotionProfile:
     ``init_scale``. With ``vary=False`` every restart has the robot's one objective and
     frequency, as the fixed-controller profiles always had, and the three ``vary`` fields are
     left out of the store's settings (`profile_settings`), so those stores are unchanged.
+
+    ``disturbed``: run each restart in one realised scenario of the disturbance suite
+    (`softsense.data.disturbed`: a third nominal, the rest cycled over pushes, friction,
+    slopes and a payload); walking robots only. Left out of the settings when False.
     """
 
     name: str
@@ -77,10 +88,13 @@ class MotionProfile:
     vary: bool = False
     frequency_factor: tuple[float, float] = (0.5, 2.0)
     init_scale_range: tuple[float, float] = (0.2, 1.0)
+    disturbed: bool = False
 
 
 #: The `MotionProfile` fields that only a ``vary`` profile records in its settings.
 VARY_SETTINGS = ("vary", "frequency_factor", "init_scale_range")
+#: The `MotionProfile` field that only a ``disturbed`` profile records in its settings.
+DISTURBED_SETTINGS = ("disturbed",)
 
 PROFILES = {
     "smoke": MotionProfile(
@@ -107,6 +121,19 @@ PROFILES = {
     "heldout-large": MotionProfile(
         "heldout-large", restarts=48, iterations=3, duration_s=0.5, frames=10, vary=True
     ),
+    # The observer's data for control under disturbances (issue 20, item 2): heldout (the same
+    # controller draws per restart) with every restart walked in one realised scenario of the
+    # disturbance suite (`softsense.data.disturbed`: every third restart nominal -- restart r
+    # of heldout itself -- the others cycled over pushes, friction, slopes and a payload).
+    "heldout-disturbed": MotionProfile(
+        "heldout-disturbed",
+        restarts=18,
+        iterations=3,
+        duration_s=0.5,
+        frames=10,
+        vary=True,
+        disturbed=True,
+    ),
 }
 
 
@@ -117,10 +144,13 @@ def item_count(profile: MotionProfile) -> int:
 def profile_settings(profile: MotionProfile) -> dict:
     """The profile as recorded in a store's settings and meta: every field, except that a
     profile without ``vary`` leaves out the `VARY_SETTINGS` (so the fixed-controller stores
-    are the ones they always were)."""
+    are the ones they always were); likewise without ``disturbed``, `DISTURBED_SETTINGS`."""
     settings = asdict(profile)
     if not profile.vary:
         for name in VARY_SETTINGS:
+            settings.pop(name)
+    if not profile.disturbed:
+        for name in DISTURBED_SETTINGS:
             settings.pop(name)
     return settings
 
@@ -196,6 +226,9 @@ VARY_FIELDS = {
     "frequency_hz": Field((), "float64"),
     "init_scale": Field((), "float64"),
 }
+#: The per-item field a ``disturbed`` profile adds: the index of the item's restart's scenario
+#: into ``meta["scenarios"]`` (`softsense.data.disturbed.scenario_names`).
+DISTURBED_FIELDS = {"scenario": Field((), "int32")}
 
 
 def candidate_count(robot, profile: MotionProfile) -> int:
@@ -215,7 +248,8 @@ def _candidates(robot, profile: MotionProfile) -> np.ndarray:
 
 
 def fields(robot, profile: MotionProfile) -> dict[str, Field]:
-    """The per-item fields of a motion store (a ``vary`` profile adds `VARY_FIELDS`)."""
+    """The per-item fields of a motion store (a ``vary`` profile adds `VARY_FIELDS`, a
+    ``disturbed`` one `DISTURBED_FIELDS`)."""
     T, N, d, G = profile.frames, candidate_count(robot, profile), robot.dim, robot.num_groups
     return {
         "readings": Field((T, N, 2 * d), "float32"),
@@ -230,6 +264,7 @@ def fields(robot, profile: MotionProfile) -> dict[str, Field]:
         "weights": Field((G, BASIS + 1), "float64"),
         "adam": Field((3, G, BASIS + 1), "float64"),
         **(VARY_FIELDS if profile.vary else {}),
+        **(DISTURBED_FIELDS if profile.disturbed else {}),
     }
 
 
@@ -262,13 +297,20 @@ def run_restart(
             f"{path} records robot {recorded}, but this worker was given {robot.name!r} "
             f"({robot_fingerprint(robot)}): pass the robot the store was made with"
         )
-    model, state = robot.finalize(device=device)
+    P = robot.num_particles  # the robot's particles come first in every scene
+    if profile.disturbed:
+        scenario, realised = restart_scenario(robot, profile.duration_s, seed, restart)
+        model, state, _, disturbance = build(robot, realised, device=device)
+        push = None if disturbance is None else (disturbance.step, disturbance.dv)
+    else:
+        model, state = robot.finalize(device=device)
+        push = None
     cand = _candidates(robot, profile)
     idx = wp.array(cand.astype(np.int32), dtype=wp.int32, device=model.device)
     draw = draw_restart(robot, profile, seed, restart, objective)
     rng = np.random.default_rng([seed, restart])
     name = restart_objectives(robot, profile, objective)[draw.objective]
-    task = Task(robot, model, state, rng, objective=name)
+    task = Task(robot, model, state, rng, objective=name, particles=P)
     G = robot.num_groups
     weights = rng.normal(0.0, draw.init_scale, size=(G, BASIS + 1))
     drawn = (
@@ -280,6 +322,8 @@ def run_restart(
         if profile.vary
         else {}
     )
+    if profile.disturbed:
+        drawn["scenario"] = np.int32(scenario)
     search = BacktrackingAdam(weights, profile.lr)
     first = restart * profile.iterations
     # Resume after the last of the unbroken run of good iterations from the first: only items
@@ -300,17 +344,17 @@ def run_restart(
     every = max(1, steps // profile.frames)
     steps = every * profile.frames
     frame_steps = set(range(every, steps + 1, every))
-    roll = CheckpointedRollout(model)
-    mass = model.mass.numpy().astype(np.float64)
+    rolls = (CheckpointedRollout(model), CheckpointedRollout(model))  # before / after a push
+    mass = model.mass.numpy().astype(np.float64)[:P]  # the robot's: a payload is not stored
     w_frac = mass / mass.sum()  # centre-of-mass weights
     written = 0
     for it in range(start, profile.iterations):
         weights = search.weights
-        loss, g_w, frames = loss_and_gradient(
-            roll, state, task, weights, steps, draw.frequency_hz, sorted(frame_steps)
+        loss, g_w, frames = pushed_loss_and_gradient(
+            rolls, state, task, weights, steps, draw.frequency_hz, sorted(frame_steps), push
         )
-        xs = np.stack([f.x.numpy() for f in frames])
-        vs = np.stack([f.v.numpy() for f in frames])
+        xs = np.stack([f.x.numpy()[:P] for f in frames])
+        vs = np.stack([f.v.numpy()[:P] for f in frames])
         adam = adam_moments(search.moments, g_w)
         store.write_item(
             first + it,
@@ -347,13 +391,20 @@ def body_points(robot) -> np.ndarray:
 
 
 def dataset_meta(
-    robot, profile: MotionProfile, objective: str | None = None, body: bool = False
+    robot,
+    profile: MotionProfile,
+    objective: str | None = None,
+    body: bool = False,
+    seed: int = 0,
 ) -> dict:
     """The store's meta: the robot, the candidates, the profile, the controller and, for a
     chosen objective (`chosen_objective`), ``objective``; a ``vary`` profile adds
     ``objectives``, the names its per-item ``objective`` indexes. ``body`` (user robots,
     which no library rebuilds): ``body_rest_positions``, (P', d) rest positions (m, the
-    robot's frame, as the candidates') of `body_points`, and ``body_particles``, P."""
+    robot's frame, as the candidates') of `body_points`, and ``body_particles``, P. A
+    ``disturbed`` profile adds ``scenarios`` (the names its per-item ``scenario`` indexes)
+    and ``restart_scenarios`` (per restart of base seed ``seed``: its scenario's name and
+    realised parameters, `softsense.data.disturbed.restart_records`)."""
     cand = _candidates(robot, profile)
     meta = {
         "robot": {
@@ -376,4 +427,9 @@ def dataset_meta(
         meta["body_particles"] = robot.num_particles
     if profile.vary:  # what the per-item ``objective`` indexes
         meta["objectives"] = list(restart_objectives(robot, profile, objective))
+    if profile.disturbed:
+        meta["scenarios"] = scenario_names(robot)
+        meta["restart_scenarios"] = restart_records(
+            robot, profile.duration_s, seed, profile.restarts
+        )
     return meta

@@ -33,6 +33,12 @@ from pathlib import Path
 import numpy as np
 
 from ..control.closed_loop import imitate, optimise_closed_loop, optimise_open_loop
+from ..control.randomised import (
+    TrainingScenes,
+    optimise_closed_loop_randomised,
+    optimise_open_loop_randomised,
+)
+from ..control.scenarios import select, training_scenarios
 from ..data import generate, open_dataset
 from ..robots import make_robot
 from .config import RunConfig
@@ -63,6 +69,8 @@ def run_control(
     hold: str = "line",
     sensors: int | None = None,
     reuse_controllers: bool = False,
+    train_scenarios: list[str] | str | None = None,
+    train_draws: int | None = None,
 ) -> dict:
     """Run the experiment into ``out``; returns the summary written to ``control.json``.
 
@@ -70,6 +78,14 @@ def run_control(
     still accepted; ``control.json`` keeps the key ``"sensors"``). ``reuse_controllers``: when
     ``out`` holds ``controllers.pt`` and ``control.json`` made with these settings, return
     that summary instead of optimising the controllers again.
+
+    ``train_scenarios``: train all three controllers by domain randomisation on these
+    scenarios of the disturbance suite (names or ``"all"``: every training scenario for the
+    robot, `softsense.control.scenarios.training_scenarios`; None: on the training scene
+    only, as before); ``train_draws``: K, the realisations per iteration (None: one of each
+    scenario). Each controller gets a fresh `TrainingScenes` of the run's ``seed``, so all
+    three are trained on the same draws (`softsense.control.randomised`). A clamped robot
+    and a bad name or K are one-line ValueErrors before any work.
     """
     if sensors is not None:
         if budget not in (DEFAULT_BUDGET, sensors):
@@ -80,15 +96,25 @@ def run_control(
         "interval_s": interval_s, "lr": lr, "data": data, "seed": seed, "profile": profile,
         "truncate": truncate, "imitation_noise": imitation_noise, "hold": hold,
     }  # fmt: skip
-    if reuse_controllers and (done := finished_controllers(out, key)) is not None:
-        return done
-    from tqdm import tqdm
-
     robot = make_robot(robot_name)
     if robot.clamped.any():
         raise ValueError(
             f"{robot_name} is fixed to the ground; closed-loop walking needs a legged robot"
         )
+    training = None
+    if train_scenarios is not None:
+        training = [s.name for s in training_scenarios(train_scenarios, robot.dim)]
+        if train_draws is not None and train_draws < 1:
+            raise ValueError(f"train_draws must be >= 1 per iteration, got {train_draws}")
+        train_draws = train_draws or len(training)  # default: each scenario once an iteration
+        # Only a randomised run's key names them: an undisturbed run's key is unchanged.
+        key.update(train_scenarios=training, train_draws=train_draws)
+    elif train_draws is not None:
+        raise ValueError("train_draws needs train_scenarios (the scenarios to draw from)")
+    if reuse_controllers and (done := finished_controllers(out, key)) is not None:
+        return done
+    from tqdm import tqdm
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     data = data or str(out / "data" / f"{robot_name}-motion-{profile}.zarr")
@@ -108,10 +134,18 @@ def run_control(
     results = {}
     bar = tqdm(total=iterations, desc="open-loop controller", unit="it", disable=not progress)
     t0 = time.perf_counter()
-    res = optimise_open_loop(
-        robot, model, state, steps, iterations, seed=seed,
-        progress=lambda d: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
-    )  # fmt: skip
+
+    def scenes():  # a fresh deck of the run's seed: every controller gets the same draws
+        return TrainingScenes(robot, select(training, robot.dim), train_draws, seed, seconds)
+
+    if training is None:
+        res = optimise_open_loop(
+            robot, model, state, steps, iterations, seed=seed, progress=_shown(bar)
+        )
+    else:
+        res = optimise_open_loop_randomised(
+            robot, scenes(), interval, iterations, seed=seed, progress=_shown(bar)
+        )
     bar.close()
     results["open_loop"] = (res, time.perf_counter() - t0)
     # The closed loop starts from the open-loop gait, imitated from the observer's latents
@@ -125,11 +159,19 @@ def run_control(
     for name, blind in (("closed_loop", False), ("blind", True)):
         bar = tqdm(total=iterations, desc=f"{name} controller", unit="it", disable=not progress)
         t0 = time.perf_counter()
-        res = optimise_closed_loop(
-            model, state, observer, particles, steps, interval, iterations, lr, blind, seed,
-            progress=lambda d, bar=bar: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}")),
-            controller=None if blind else start, truncate=truncate, hold=hold,
-        )  # fmt: skip
+        shown = _shown(bar)
+        if training is None:
+            res = optimise_closed_loop(
+                model, state, observer, particles, steps, interval, iterations, lr, blind,
+                seed, progress=shown, controller=None if blind else start, truncate=truncate,
+                hold=hold,
+            )  # fmt: skip
+        else:
+            res = optimise_closed_loop_randomised(
+                scenes(), observer, particles, interval, iterations, lr, blind, seed,
+                progress=shown, controller=None if blind else start, truncate=truncate,
+                hold=hold,
+            )  # fmt: skip
         bar.close()
         results[name] = (res, time.perf_counter() - t0 + (0 if blind else imitation_s))
     summary = {
@@ -152,9 +194,12 @@ def run_control(
                 "distance_per_iteration_m": r.distance[:-1],
                 "wall_s": wall,
                 "settings": r.settings,
+                # Domain randomisation only: per iteration, each draw's scenario and distance.
+                **({"draws": r.draws} if r.draws else {}),
             }
             for name, (r, wall) in results.items()
         },
+        **({"train_scenarios": training, "train_draws": train_draws} if training else {}),
     }
     (out / "control.json").write_text(json.dumps(summary, indent=2))
     closed = results["closed_loop"][0]
@@ -165,6 +210,11 @@ def run_control(
     )  # fmt: skip
     trained.save(out / "controllers.pt", key)  # last: its presence marks a finished run
     return summary
+
+
+def _shown(bar):
+    """A progress callback: one tick of ``bar`` per iteration, the distance (cm) beside it."""
+    return lambda d: (bar.update(1), bar.set_postfix(cm=f"{100 * d:.1f}"))
 
 
 def finished_controllers(out: str | Path, key: dict) -> dict | None:

@@ -7,7 +7,8 @@ measures for each walk:
 
 - ``distance_m``: how far the robot's centre of mass (its own particles 0..P-1, so a payload
   does not count) moved towards +x, from the start to the end of the walk;
-- ``fell``: see `fell`;
+- ``fell``: the one fall rule, `softsense.control.falls.fell` (the body tilted more than
+  80 degrees from upright at some control step, `softsense.control.falls.tilt_degrees`);
 - ``status``: ``"ok"``, or ``"non-finite at step N"`` / ``"left the domain at step N"`` when
   the simulator stopped (`softsense.sim.SimulationError`) or a recorded state is not finite;
   such a walk has no distance and no fall verdict, and the evaluation goes on;
@@ -33,7 +34,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.scenarios import SCENARIOS, Scenario, build, parse_names, scenario_names, select
+from ..control.falls import FALL_TILT_DEG, fell, tilt_degrees
+from ..control.scenarios import (
+    SCENARIOS,
+    Scenario,
+    build,
+    parse_names,
+    scenario_names,
+    select,
+    training_scenarios,
+)
 
 __all__ = [
     "CONTROLLERS",
@@ -47,44 +57,16 @@ __all__ = [
     "scenarios_of_run",
     "select",
     "tilt_deg",
+    "tilt_degrees",
+    "training_scenarios",
 ]
 
 #: The controllers in table order, as named in ``control.json``.
 CONTROLLERS = ("open_loop", "closed_loop", "blind")
-#: A walk fell when the body's up axis turned further than this from vertical (degrees).
-FALL_TILT_DEG = 80.0
 #: The most frames of a scenario's GIF.
 GIF_FRAMES = 40
-
-
-def fell(tilt: float) -> bool:
-    """Whether a walk fell: at some control step the body's up axis was tilted more than
-    `FALL_TILT_DEG` (80 degrees) from vertical (``tilt``: the largest `tilt_deg` of the walk,
-    degrees), i.e. the robot was within 10 degrees of lying on its side, or past it (on its
-    back, upside down).
-
-    Why the tilt, and why 80: measured on biped2d's optimised open-loop gait (15 iterations,
-    0.5 s), a walk tilts the body by at most 13-18 degrees in every scenario of the suite,
-    while in the 2 s walk it reared up to 71.5 degrees and came back down to walk on (not a
-    fall: 80 keeps it out with a margin). The centre of mass height is reported
-    (``min_height_ratio``) but is no criterion: the same gaits crouch to 38-48 % of their
-    start height while walking (the soft legs splay), as low as a body lying on its side
-    (biped2d's half-thickness 0.04 m over its 0.117 m start height: 34 %)."""
-    return bool(tilt > FALL_TILT_DEG)
-
-
-def tilt_deg(x0: np.ndarray, x: np.ndarray, mass: np.ndarray) -> float:
-    """The angle (degrees) between vertical and the body's up axis rotated by the best rigid
-    rotation R (mass-weighted Kabsch, det R = +1) from rest positions ``x0`` to positions
-    ``x`` (both (P, d), m): ``arccos(R[1, 1])``, in 2D the body's rotation angle itself."""
-    w = mass / mass.sum()
-    a = x0 - w @ x0
-    b = x - w @ x
-    u, _, vt = np.linalg.svd((a * w[:, None]).T @ b)
-    flip = np.ones(x.shape[1])
-    flip[-1] = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rot = vt.T @ np.diag(flip) @ u.T  # maps a onto b
-    return float(np.degrees(np.arccos(np.clip(rot[1, 1], -1.0, 1.0))))
+#: The suite's name of the body's tilt (`softsense.control.falls.tilt_degrees`, the one rule).
+tilt_deg = tilt_degrees
 
 
 @dataclass
@@ -201,7 +183,7 @@ def _metrics(robot, model, trace, status: str) -> dict:
     x0 = good[0][1]
     h0 = float(w @ x0[:, 1]) - model.ground_height
     ratio = min((float(w @ x[:, 1]) - model.ground_height) / h0 for _, x in good)
-    tilt = max(tilt_deg(x0, x, mass) for _, x in good)
+    tilt = max(tilt_degrees(x0, x, mass) for _, x in good)
     margin = (model.bound + 2) * model.dx
     wall = any(
         x[:, 0].min() < margin or x[:, 0].max() > model.domain_size - margin for _, x in good

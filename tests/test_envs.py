@@ -385,3 +385,33 @@ def test_the_vector_env_refuses_bad_sizes_and_actions():
     with pytest.raises(ValueError, match=r"actions must have shape \(2, 4\)"):
         venv.step(np.zeros(4))
     assert softsense.envs.WALKERS == ("biped2d", "elephant2d", "quadruped3d", "hexapod3d")
+
+
+def test_action_scale_applies_a_fraction_of_the_actuation_and_costs_what_is_applied():
+    """action_scale = 0.5 with action a is the unscaled env with action a / 2, bit for bit
+    (the clip comes first: a = 2 is a = 1 at half strength), and the cost is the applied
+    actuation's."""
+    half, full = walker(reset_noise=0.0, action_scale=0.5), walker(reset_noise=0.0)
+    half.reset(seed=0)
+    full.reset(seed=0)
+    action = np.array([2.0, -0.8, 0.6, 0.0])
+    _, _, _, _, info = half.step(action)
+    _, _, _, _, want = full.step(0.5 * np.clip(action, -1, 1))
+    np.testing.assert_array_equal(half.positions(), full.positions())
+    assert np.abs(half.positions() - half.core.scenes.rest).max() > 1e-5  # it moved
+    assert info["cost"] == pytest.approx(1e-3 * np.mean((0.5 * np.clip(action, -1, 1)) ** 2))
+    assert info["cost"] == pytest.approx(want["cost"]) and info["progress"] == want["progress"]
+    assert half.action_space == full.action_space  # the box stays [-1, 1]
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="action_scale must lie in"):
+            walker(action_scale=bad)
+
+
+def test_the_onnx_observer_runs_on_one_thread(tmp_path):
+    """ONNX Runtime's default pool (a spinning thread per core) slowed the simulation after
+    each inference (docs/benchmarks.md); the env's session runs on one thread."""
+    pytest.importorskip("onnxruntime")
+    _tiny_observer(tmp_path / "observer.onnx", 20)
+    env = walker(observation="latent", observer=str(tmp_path / "observer.onnx"))
+    options = env.core.observer.session.get_session_options()
+    assert options.intra_op_num_threads == 1 and options.inter_op_num_threads == 1

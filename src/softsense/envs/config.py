@@ -65,8 +65,13 @@ class WalkerConfig:
     #: (0.03 s, as ``softsense control``).
     interval_s: float = 0.03
     #: Weight of the actuation cost (m): the reward is the progress (m) minus
-    #: ``actuation_cost * mean(a^2)`` per control step.
+    #: ``actuation_cost * mean(u^2)`` per control step, u the actuation applied.
     actuation_cost: float = 1e-3
+    #: The actuation applied is u = ``action_scale`` a, the action a clipped to [-1, 1]: 1
+    #: gives the whole range of the muscles' active stress; 0.5 keeps a policy within half of
+    #: it (uniformly random full-range actions tip biped2d over in some episodes, at half
+    #: range they do not; docs/envs.md).
+    action_scale: float = 1.0
     #: A fall: the body's up axis tilted more than this many degrees from vertical (the best
     #: rigid rotation from rest, `softsense.envs.core.tilt_deg`), as the disturbance suite of
     #: ``softsense control --scenarios`` counts one.
@@ -110,6 +115,8 @@ class WalkerConfig:
             raise ValueError("observer= is read only with observation='latent'")
         _positive("interval_s", self.interval_s, "s")
         _at_least_zero("actuation_cost", self.actuation_cost, "m")
+        if not (_number(self.action_scale) and 0 < self.action_scale <= 1):
+            raise ValueError(f"action_scale must lie in (0, 1], got {self.action_scale!r}")
         _at_least_zero("reset_noise", self.reset_noise, "m/s")
         _at_least_zero("wall_margin", self.wall_margin, "cells")
         if self.start_x is not None:

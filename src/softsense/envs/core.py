@@ -9,7 +9,8 @@ termination:
   `softsense.control.closed_loop.SensorReader` reads with ``average=False``), flattened to
   (tau 2 d,) float32; or the ONNX observer's latent of them.
 - reward: the centre of mass's progress towards +x over the interval (m) minus
-  ``actuation_cost * mean(a^2)`` over the G groups.
+  ``actuation_cost * mean(u^2)`` over the G groups, u = ``action_scale`` a the actuation
+  applied (a the action clipped to [-1, 1]).
 - terminated: a fall (the body's up axis tilted more than ``fall_tilt_deg``, 80 degrees, from
   vertical: `tilt_deg`) or out of domain (a particle within ``wall_margin`` cells of a side
   wall or the ceiling, a non-finite state, or a particle the solver flagged).
@@ -130,9 +131,11 @@ class WalkerCore:
         return self._readings.reshape(self.scenes.S, -1).copy()
 
     def step(self, actions: np.ndarray) -> Transition:
-        """Hold ``actions`` (S, G), clipped to [-1, 1], for one control interval."""
+        """Hold ``actions`` (S, G), clipped to [-1, 1] and times ``action_scale``, for one
+        control interval."""
         c, s = self.config, self.scenes
         a = np.clip(np.asarray(actions, np.float64).reshape(s.S, s.groups), -1.0, 1.0)
+        a = c.action_scale * a  # the actuation applied (the scale is 1 unless configured)
         flagged = s.advance(a, self.steps_per_action)
         x = s.positions()
         com = s.com(x)

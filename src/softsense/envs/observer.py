@@ -37,6 +37,13 @@ class OnnxObserver:
             raise ValueError(f"observer {path} is not a file (observer.onnx of softsense export)")
         options = ort.SessionOptions()
         options.log_severity_level = 3  # errors only: no graph-optimiser chatter per env
+        # One thread: the graph is small (one control step's tau x 2 d readings), and ONNX
+        # Runtime's default pool (a thread per core, spinning after each run) competed with
+        # the simulation: on the 2-core box, busy, it took 3.9 ms median per inference
+        # against 0.26 ms on one thread, and the env step after it 133 ms against 80 ms
+        # (biped2d, interleaved; benchmarks/bench_env.py, docs/benchmarks.md).
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
         try:
             self.session = ort.InferenceSession(
                 str(path), options, providers=["CPUExecutionProvider"]

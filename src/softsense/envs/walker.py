@@ -26,9 +26,10 @@ class SoftWalkerEnv(gym.Env):
       sensors (per sensor the diagonal Green strain, then its rate in 1/s), or with
       ``observation="latent"`` Box(-inf, inf, (latent,), float32).
     - ``action_space``: Box(-1, 1, (G,), float32), the actuation of each actuator group (a
-      fraction of the muscles' full active stress), held for ``interval_s`` (0.03 s).
+      fraction of the muscles' full active stress, times ``action_scale``, default 1), held
+      for ``interval_s`` (0.03 s).
     - reward: forward progress of the centre of mass towards +x in the interval (m) minus
-      ``actuation_cost * mean(a^2)`` (default 1e-3 m).
+      ``actuation_cost * mean(u^2)`` (default 1e-3 m), u = ``action_scale`` a the actuation.
     - terminated: a fall or out of domain (`softsense.envs.core`); truncation comes from
       Gymnasium's TimeLimit (``max_episode_steps`` of the registration: 33 steps = 0.99 s).
     - ``render()``: (render_size, render_size, 3) uint8 with ``render_mode="rgb_array"``.
@@ -36,9 +37,9 @@ class SoftWalkerEnv(gym.Env):
       ``tilt_deg`` (the body's tilt from upright), ``time`` (s simulated since the reset).
 
     Keyword arguments: the fields of `softsense.envs.config.WalkerConfig` (sensors,
-    placement, budget, observation, observer, interval_s, actuation_cost, fall_tilt_deg,
-    wall_margin, reset_noise, start_x, scene_kwargs, robot_kwargs, precision, device,
-    render_size); a bad one is a one-line ``ValueError``.
+    placement, budget, observation, observer, interval_s, actuation_cost, action_scale,
+    fall_tilt_deg, wall_margin, reset_noise, start_x, scene_kwargs, robot_kwargs, precision,
+    device, render_size); a bad one is a one-line ``ValueError``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": DEFAULT_FPS}

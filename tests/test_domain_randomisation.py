@@ -413,11 +413,12 @@ def test_control_flags_reach_the_experiment(tmp_path, monkeypatch):
 
     monkeypatch.setattr(control_run, "run_control", fake_run_control)
     args = ["control", "biped2d", "--out", str(tmp_path / "c"), "--profile", "heldout-disturbed"]
-    assert main([*args, "--train-scenarios", "all", "--train-draws", "4"]) == 0
+    assert main([*args, "--train-scenarios", "all", "--train-draws", "4", "--seed", "2"]) == 0
     assert seen["train_scenarios"] == ["all"] and seen["train_draws"] == 4
-    assert seen["profile"] == "heldout-disturbed"
+    assert seen["profile"] == "heldout-disturbed" and seen["seed"] == 2
     assert main(args) == 0
     assert seen["train_scenarios"] is None and seen["train_draws"] is None
+    assert seen["seed"] == 0
 
 
 def test_all_three_controllers_train_on_the_same_draws(tmp_path, monkeypatch):

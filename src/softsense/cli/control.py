@@ -6,7 +6,7 @@ import argparse
 import textwrap
 from pathlib import Path
 
-from .args import MAX_SECONDS, NONNEG, POSITIVE, WORKERS, check_out_dir, float_in, int_in
+from .args import MAX_SECONDS, NONNEG, POSITIVE, SEED, WORKERS, check_out_dir, float_in, int_in
 
 
 def _scenario_names(text: str) -> list[str]:
@@ -146,6 +146,13 @@ def add_parsers(sub) -> None:
         "18 restarts, each walked in one scenario of the suite, see docs/data.md)",
     )
     p.add_argument("--data", default=None, help="existing motion dataset (default: OUT/data/...)")
+    p.add_argument(
+        "--seed",
+        type=SEED,
+        default=0,
+        help="the run's seed: the observer's training, the controllers' starts, the imitation "
+        "and the --train-scenarios draws (the dataset keeps its own seed 0); default %(default)s",
+    )
     p.add_argument("--workers", type=WORKERS, default=None, help="data generation processes")
     p.set_defaults(func=cmd_control)
 
@@ -175,6 +182,7 @@ def cmd_control(args) -> int:
         lr=args.lr,
         data=args.data,
         workers=args.workers,
+        seed=args.seed,
         profile=args.profile,
         truncate=args.truncate or None,
         imitation_noise=args.imitation_noise,

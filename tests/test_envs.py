@@ -190,9 +190,10 @@ def test_a_body_tipped_over_is_a_fall_and_a_deep_crouch_is_not():
 
 
 def test_the_tilt_is_the_disturbance_suites():
-    """One rule for a fall: the environment's tilt is the scenarios' (experiments layer)."""
-    from softsense.experiments.control_scenarios import FALL_TILT_DEG
-    from softsense.experiments.control_scenarios import tilt_deg as suite_tilt
+    """One rule for a fall: the environment's tilt and threshold are the suite's
+    (`softsense.control.falls`, which the disturbance suite judges its walks with)."""
+    from softsense.control.falls import FALL_TILT_DEG
+    from softsense.control.falls import tilt_degrees as suite_tilt
 
     env = walker()
     s = env.core.scenes

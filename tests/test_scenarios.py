@@ -364,7 +364,7 @@ def test_one_fall_rule_the_tilt_of_a_rotated_body_batched_or_not():
     from softsense.control import falls
     from softsense.experiments import control_scenarios
 
-    assert control_scenarios.tilt_deg is falls.tilt_degrees
+    assert control_scenarios.tilt_degrees is falls.tilt_degrees
     assert control_scenarios.fell is falls.fell and control_scenarios.FALL_TILT_DEG == 80
     robot = _robot()
     rest = robot.x.astype(np.float64)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+from ..control.falls import FALL_TILT_DEG
+
 #: The walking robots of the library an environment can hold (`softsense.robots.LEGGED`).
 WALKERS = ("biped2d", "elephant2d", "quadruped3d", "hexapod3d")
 #: What an observation is: the raw sensor readings or the ONNX observer's latent.
@@ -73,9 +75,9 @@ class WalkerConfig:
     #: range they do not; docs/envs.md).
     action_scale: float = 1.0
     #: A fall: the body's up axis tilted more than this many degrees from vertical (the best
-    #: rigid rotation from rest, `softsense.envs.core.tilt_deg`), as the disturbance suite of
-    #: ``softsense control --scenarios`` counts one.
-    fall_tilt_deg: float = 80.0
+    #: rigid rotation from rest, `softsense.control.falls.tilt_degrees`); by default the
+    #: threshold the disturbance suite of ``softsense control --scenarios`` counts a fall by.
+    fall_tilt_deg: float = FALL_TILT_DEG
     #: Out of domain: a particle within this many grid cells of a wall (the side walls and
     #: the ceiling; the floor is the ground).
     wall_margin: float = 3.0

@@ -19,8 +19,8 @@ Why a fall is a tilt and not a low centre of mass: the disturbance suite measure
 biped2d's optimised open-loop gaits crouch to 38-48 % of their start height while walking
 (the soft legs splay), as low as a body lying on its side, and tilt by at most 13-18 degrees;
 a 2 s walk reared to 71.5 degrees and walked on. 80 degrees is the suite's rule
-(`softsense.experiments.control_scenarios.fell`), so an episode ends where the suite counts a
-fall; tests/test_envs.py checks that the two tilts agree.
+(`softsense.control.falls`: `tilt_degrees`, `FALL_TILT_DEG`, one definition for both), so an
+episode ends where the suite counts a fall.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control.falls import tilt_degrees
 from ..robots import make_robot
 from ..viz.frames import label_colors, project, render_frame
 from .config import WalkerConfig
@@ -54,19 +55,10 @@ class Transition:
 
 
 def tilt_deg(rest: np.ndarray, x: np.ndarray, mass: np.ndarray) -> np.ndarray:
-    """(S,) degrees between vertical and the body's up axis after the best rigid rotation R
-    (mass-weighted Kabsch, det R = +1) from ``rest`` (P, d) to each scene's ``x`` (S, P, d),
-    m: ``arccos(R[1, 1])``; in 2D the body's rotation angle itself."""
-    w = mass / mass.sum()
-    a = rest - w @ rest
-    b = x - np.einsum("p,spd->sd", w, x)[:, None]
-    u, _, vt = np.linalg.svd(np.einsum("pi,p,spj->sij", a, w, b))
-    v, ut = np.swapaxes(vt, 1, 2), np.swapaxes(u, 1, 2)
-    flip = np.ones((len(x), x.shape[2]))
-    sign = np.sign(np.linalg.det(v @ ut))
-    flip[:, -1] = np.where(sign == 0, 1.0, sign)
-    rot = v @ (flip[:, :, None] * ut)  # maps a onto b
-    return np.degrees(np.arccos(np.clip(rot[:, 1, 1], -1.0, 1.0)))
+    """(S,) degrees between vertical and the body's up axis after the best rigid rotation
+    from ``rest`` (P, d) to each scene's ``x`` (S, P, d), m: the one fall rule's tilt,
+    `softsense.control.falls.tilt_degrees`, of a stack of scenes."""
+    return np.atleast_1d(tilt_degrees(rest, x, mass))
 
 
 class WalkerCore:

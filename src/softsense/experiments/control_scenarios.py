@@ -56,7 +56,6 @@ __all__ = [
     "scenario_names",
     "scenarios_of_run",
     "select",
-    "tilt_deg",
     "tilt_degrees",
     "training_scenarios",
 ]
@@ -65,8 +64,6 @@ __all__ = [
 CONTROLLERS = ("open_loop", "closed_loop", "blind")
 #: The most frames of a scenario's GIF.
 GIF_FRAMES = 40
-#: The suite's name of the body's tilt (`softsense.control.falls.tilt_degrees`, the one rule).
-tilt_deg = tilt_degrees
 
 
 @dataclass

@@ -38,10 +38,11 @@ from softsense.control.scenarios import SCENARIOS, Push, Realised, build, traini
 from softsense.data import generate, open_dataset
 from softsense.data.disturbed import restart_records, restart_scenario, scenario_names
 from softsense.data.motion import PROFILES
-from softsense.models import DeployedObserver, ProprioceptionVAE
+from softsense.models import DeployedObserver
 from softsense.robots.library import biped2d
 from softsense.sim.adjoint import CheckpointedRollout
 
+from .control_helpers import tiny_observer
 from .store_helpers import assert_stores_identical
 
 INTERVAL = 10
@@ -63,15 +64,7 @@ def _scenes(names=SUITE, draws=None, seed=0) -> TrainingScenes:
 
 
 def _observer(tau: int = len(SENSORS)) -> DeployedObserver:
-    torch.manual_seed(0)
-    vae = ProprioceptionVAE(num_candidates=tau, num_targets=5, dim=2)
-    vae.select.fix(torch.ones(tau))
-    one = np.ones(4)
-    obs = DeployedObserver(
-        vae, list(range(tau)), 0 * one, 0.01 * one, 0 * one, one,
-        np.linspace(-1, 1, 2 * tau).reshape(tau, 2), outputs=("latent",),
-    ).double()  # fmt: skip
-    return obs.requires_grad_(False)
+    return tiny_observer(tau)
 
 
 def _controller(groups: int = 4) -> LatentController:

@@ -27,8 +27,9 @@ from softsense.control.scenarios import (
     scenario_names,
     select,
 )
-from softsense.models import DeployedObserver, ProprioceptionVAE
 from softsense.robots.library import biped2d
+
+from .control_helpers import tiny_observer
 
 INTERVAL = 10  # control interval (steps) of the small scenes
 
@@ -39,18 +40,6 @@ def _robot():
 
 def _scene(realised: Realised):
     return build(_robot(), realised, precision="float64")
-
-
-def _observer(tau: int) -> DeployedObserver:
-    torch.manual_seed(0)
-    vae = ProprioceptionVAE(num_candidates=tau, num_targets=5, dim=2)
-    vae.select.fix(torch.ones(tau))
-    one = np.ones(4)
-    obs = DeployedObserver(
-        vae, list(range(tau)), 0 * one, 0.01 * one, 0 * one, one,
-        np.linspace(-1, 1, 2 * tau).reshape(tau, 2), outputs=("latent",),
-    ).double()  # fmt: skip
-    return obs.requires_grad_(False)
 
 
 SENSORS = np.array([5, 60, 120, 170])  # of the small biped's 180 particles
@@ -70,7 +59,7 @@ def _recorded(model, state, steps, disturbance, kind="closed"):
 
     if kind == "closed":
         ctrl = _controller(model.num_groups)
-        obs = _observer(len(SENSORS))
+        obs = tiny_observer(len(SENSORS))
         closed_loop_rollout(
             model, state, obs, ctrl, SENSORS, steps, INTERVAL, disturbance=disturbance,
             on_interval=record,
@@ -157,7 +146,7 @@ def test_a_push_after_the_horizon_and_no_disturbance_leave_the_rollout_unchanged
     model, state, _, _ = _scene(Realised("quiet", None))
     late = build(_robot(), Realised("late", 0, push=Push(1.0, (1.0, 0, 0))), "float64")[3]
     assert late.push_interval(INTERVAL) > 3  # after the 3 intervals walked
-    obs, ctrl = _observer(len(SENSORS)), _controller(model.num_groups)
+    obs, ctrl = tiny_observer(len(SENSORS)), _controller(model.num_groups)
     plain = closed_loop_rollout(model, state, obs, ctrl, SENSORS, 30, INTERVAL)
     given = closed_loop_rollout(model, state, obs, ctrl, SENSORS, 30, INTERVAL, disturbance=None)
     never = closed_loop_rollout(
@@ -256,7 +245,7 @@ def test_evaluate_scenarios_writes_the_table_json_and_gifs_and_reports_a_blow_up
     blast = Scenario("blast", "a push no body survives", push_dv=(300.0, 0.0, 0.0))
     suite = [SCENARIOS["nominal"], SCENARIOS["push-back"], blast]
     result = evaluate_scenarios(
-        robot, _observer(len(SENSORS)), SENSORS, loaded, suite, tmp_path, seeds=(0, 1),
+        robot, tiny_observer(len(SENSORS)), SENSORS, loaded, suite, tmp_path, seeds=(0, 1),
         seconds=0.04, precision="float64", progress=False,
     )  # fmt: skip
     rows = {r["name"]: r for r in result["scenarios"]}
@@ -339,7 +328,7 @@ def test_control_cli_runs_the_experiment_with_reuse_then_the_suite(tmp_path, cap
     class FakeRun:
         def observer(self, outputs):
             assert outputs == ("latent",)
-            return _observer(len(SENSORS))
+            return tiny_observer(len(SENSORS))
 
     monkeypatch.setattr(control_run, "run_control", fake_run_control)
     monkeypatch.setattr(run_model, "load_run_model", lambda folder: FakeRun())

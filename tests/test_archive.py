@@ -440,3 +440,17 @@ def test_a_run_records_the_commit_of_the_code_that_trained_it(motion_store, tmp_
     dest = write_archive(out, tmp_path / "results" / "one")
     (row,) = csv.DictReader((dest / "runs.csv").open())
     assert row.get("code_commit", "") == (head or "")
+
+
+def test_the_report_has_a_validation_table_of_best_val_error(experiment, capsys):
+    """Choices are made on validation (issue 17), so the report prints best_val_error per
+    method like Table I: each cell the mean over the seeds of the runs' own values."""
+    with pytest.warns(RuntimeWarning):
+        assert main(["report", str(experiment), "--format", "markdown", "--section", "Valid"]) == 0
+    md = capsys.readouterr().out
+    assert md.startswith("## Validation error at the best epoch (the split choices are made on)")
+    row = next(line for line in md.splitlines() if line.startswith("| arm2d | 4 |"))
+    learned = float(row.split("|")[3].strip(" *").split(" ± ")[0])
+    assert learned == pytest.approx(0.9 * np.mean(VALUES["arm2d"]["learned"]), rel=1e-2)
+    random_cell = float(row.split("|")[4].strip(" *").split(" ± ")[0])
+    assert random_cell == pytest.approx(0.9 * np.mean(VALUES["arm2d"]["random"]), rel=1e-2)

@@ -51,6 +51,9 @@ __all__ = ["ERROR_TABLES", "PAPER_METRIC", "table_sections"]
 PAPER_METRIC = "min_test_error"
 #: Tables of one more metric each, shown when some run recorded it: (metric, title).
 ERROR_TABLES = (
+    # The split every choice is made on (issue 17): a default, a setting or an ablation is
+    # chosen by this table, never by a test table.
+    ("best_val_error", "Validation error at the best epoch (the split choices are made on)"),
     ("test_position_rmse_mm", "Position RMSE (mm, world frame)"),
     ("test_body_position_rmse_mm", "Position RMSE (mm, body frame: best rigid rotation removed)"),
     ("test_velocity_rmse_mm_s", "Velocity RMSE (mm/s)"),

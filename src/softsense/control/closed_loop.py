@@ -275,6 +275,32 @@ def _com_x(model, x: torch.Tensor) -> torch.Tensor:
     return (mass * x[:, 0]).sum() / mass.sum()
 
 
+def controller_search(
+    observer,
+    sensors: np.ndarray,
+    dim: int,
+    groups: int,
+    hold: str,
+    blind: bool,
+    seed: int,
+    lr: float,
+    controller: LatentController | None = None,
+):
+    """What a closed-loop optimisation starts from: the observer frozen (only the controller
+    learns), ``controller`` or a fresh one seeded with ``seed`` (its latent size read from the
+    observer; ``command_size(groups, hold)`` outputs), and a `BacktrackingAdam` at ``lr`` on its
+    flattened weights. Returns (controller, its parameters, their dtype, the search)."""
+    for p in observer.parameters():  # the observer is frozen: only the controller learns
+        p.requires_grad_(False)
+    latent = observer(torch.zeros(1, len(sensors), 2 * dim)).shape[-1]
+    if controller is None:
+        with drawing_from(seeded(seed)):
+            controller = LatentController(latent, command_size(groups, hold), blind=blind)
+    params = list(controller.parameters())
+    search = BacktrackingAdam(parameters_to_vector(params).detach().double().numpy(), lr)
+    return controller, params, params[0].dtype, search
+
+
 def optimise_closed_loop(
     model,
     state,
@@ -312,16 +338,9 @@ def optimise_closed_loop(
     weights of ``torch.manual_seed(seed)`` then `LatentController`, without touching torch's
     global generator); the search itself draws no random numbers.
     """
-    for p in observer.parameters():  # the observer is frozen: only the controller learns
-        p.requires_grad_(False)
-    latent = observer(torch.zeros(1, len(sensors), 2 * model.dim)).shape[-1]
-    if controller is None:
-        with drawing_from(seeded(seed)):
-            outputs = command_size(model.num_groups, hold)
-            controller = LatentController(latent, outputs, blind=blind)
-    params = list(controller.parameters())
-    dtype = params[0].dtype
-    search = BacktrackingAdam(parameters_to_vector(params).detach().double().numpy(), lr)
+    controller, params, dtype, search = controller_search(
+        observer, sensors, model.dim, model.num_groups, hold, blind, seed, lr, controller
+    )
     engines = [CheckpointedRollout(model) for _ in range(0, steps, interval)]
     x0 = _com_x(model, torch.from_numpy(state.x.numpy()).double())
     distance = []

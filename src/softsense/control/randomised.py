@@ -31,11 +31,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
+from torch.nn.utils import vector_to_parameters
 
-from ..models import drawing_from, seeded
 from ..sim.adjoint import CheckpointedRollout
-from .closed_loop import ClosedLoopResult, LatentController, closed_loop_rollout, command_size
+from .closed_loop import (
+    ClosedLoopResult,
+    LatentController,
+    closed_loop_rollout,
+    controller_search,
+)
 from .open_loop import (
     BASIS,
     BacktrackingAdam,
@@ -221,18 +225,11 @@ def optimise_closed_loop_randomised(
     are the kept controller's walk in the nominal training scene; ``draws`` the per-iteration
     scenario names, seeds and distances. With one draw of ``nominal`` per iteration the
     result is `optimise_closed_loop`'s on the training scene, bit for bit."""
-    for p in observer.parameters():
-        p.requires_grad_(False)
     nominal = scenes.nominal()
-    dim = nominal.model.dim
-    latent = observer(torch.zeros(1, len(sensors), 2 * dim)).shape[-1]
-    if controller is None:
-        with drawing_from(seeded(seed)):
-            outputs = command_size(nominal.model.num_groups, hold)
-            controller = LatentController(latent, outputs, blind=blind)
-    params = list(controller.parameters())
-    dtype = params[0].dtype
-    search = BacktrackingAdam(parameters_to_vector(params).detach().double().numpy(), lr)
+    controller, params, dtype, search = controller_search(
+        observer, sensors, nominal.model.dim, nominal.model.num_groups, hold, blind, seed, lr,
+        controller,
+    )  # fmt: skip
     cache: dict[Realised, list] = {}
 
     def engines(sc: Scene) -> list:
